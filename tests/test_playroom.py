@@ -1,0 +1,267 @@
+"""PlayroomEnv: gymnasium API, geometry, behaviour signatures, rendering, determinism, bad input."""
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import envs
+from envs import ANIMATE, N_SLOTS, OBS_DIM, PlayroomEnv, validation_set
+
+
+def run(env, steps, seed=0, action=None):
+    """Step `env` with random (or fixed) actions; return true positions (T, N_SLOTS, 2) and infos."""
+    rng = np.random.default_rng(seed)
+    pos, infos = [], []
+    for _ in range(steps):
+        a = int(rng.integers(9)) if action is None else action
+        _, _, _, _, info = env.step(a)
+        pos.append(info["true_pos"])
+        infos.append(info)
+    return np.array(pos), infos
+
+
+@pytest.mark.parametrize("obs_mode", ["oracle", "rgb"])
+@pytest.mark.parametrize("stochastic", [False, True])
+@pytest.mark.parametrize("world", ["mixture", "noise"])
+@pytest.mark.parametrize("animate", ANIMATE)
+def test_check_env(world, animate, stochastic, obs_mode):
+    env = gym.make("Playroom-v0", world=world, animate=animate, stochastic=stochastic, obs_mode=obs_mode,
+                   render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == ((OBS_DIM,) if obs_mode == "oracle" else (64, 64, 3))
+    assert env.render().shape == (128, 256, 3)
+
+
+def test_layout_and_groups():
+    env = PlayroomEnv("mixture", "chasing")
+    assert env.quadrant_behaviors == ("static", "periodic", "noise", "chasing")
+    assert env.groups == [[0], [2], [4], [6, 7]]
+    assert env.group_animate == [False, False, False, True]
+    env = PlayroomEnv("noise", "reaching")
+    assert env.quadrant_behaviors == ("noise", "noise", "noise", "reaching")
+    assert env.groups == [[0], [2], [4], [6]]
+    obs, _ = env.reset(seed=0)
+    absent = ~env.slot_present
+    assert np.all(obs[:2 * N_SLOTS].reshape(N_SLOTS, 2)[absent] == 0) and np.all(obs[2 * N_SLOTS:3 * N_SLOTS][absent] == 0)
+
+
+def test_at_most_one_behaviour_in_view():
+    """Sweep every gaze angle (0.5 deg) over random agent placements anywhere in the play areas."""
+    rng = np.random.default_rng(0)
+    for animate in ANIMATE:
+        env = PlayroomEnv("mixture", animate)
+        env.reset(seed=1)
+        for _ in range(60):
+            for s in env.slot_list:
+                c = env.areas[env.slot_quadrant[s]].c
+                env.pos[s] = [c[0] + rng.uniform(-envs.INNER, envs.INNER), c[1] + rng.uniform(-envs.INNER, envs.INNER)]
+            for g in np.arange(0.0, 360.0, 0.5):
+                m = np.array(env.visible(g), bool)
+                assert len(set(env.slot_quadrant[m])) <= 1, (animate, g, env.pos)
+
+
+def test_static_never_moves():
+    for stochastic in (False, True):
+        env = PlayroomEnv("mixture", "chasing", stochastic)
+        env.reset(seed=3)
+        pos, _ = run(env, 300)
+        assert np.abs(pos[:, 0] - pos[0, 0]).max() < 1e-9
+
+
+def test_periodic_returns_after_one_period():
+    env = PlayroomEnv("mixture", "chasing")
+    env.reset(seed=0)
+    pos, _ = run(env, 200)
+    p = pos[:, 2]  # periodic's slot
+    period = 40
+    assert np.abs(p[period:] - p[:-period]).max() < 1e-6
+    assert np.linalg.norm(p[period // 2] - p[0]) > 1.5  # it did move: opposite side of a 1 m circle
+
+
+def test_noise_increments_uncorrelated():
+    env = PlayroomEnv("noise", "chasing")
+    env.reset(seed=0)
+    pos, _ = run(env, 4000)
+    for s in (0, 2, 4):
+        d = np.diff(pos[:, s], axis=0)  # (T, 2) increments
+        for axis in range(2):
+            r = np.corrcoef(d[:-1, axis], d[1:, axis])[0, 1]
+            # clipping at the walls induces a small negative correlation; white noise has |r| ~ 0
+            assert abs(r) < 0.2, (s, axis, r)
+        assert d.std() > 0.05
+
+
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_chaser_closes_in_until_contact(stochastic):
+    env = PlayroomEnv("mixture", "chasing", stochastic)
+    env.reset(seed=0)
+    beh = env.behaviors[3]
+    dist, paused = [], []
+    for _ in range(1500):
+        paused.append(beh.pause > 0)
+        env.step(0)
+        p = env.true_pos
+        dist.append(np.linalg.norm(p[6] - p[7]))
+    dist, paused = np.array(dist), np.array(paused[1:])
+    chasing = ~paused & (dist[:-1] > beh.CONTACT)
+    assert np.mean(np.diff(dist)[chasing]) < -0.01  # distance shrinks while the chaser runs
+    assert beh.tags >= 5  # and it catches the runner again and again
+    assert dist.min() < 2 * envs.AGENT_R + 0.06  # contact (physics keeps them from overlapping)
+    assert dist.min() > 2 * envs.AGENT_R - 0.1  # discrete-time contacts overlap a few cm at most
+
+
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_reaching_touches_every_object_in_turn(stochastic):
+    env = PlayroomEnv("mixture", "reaching", stochastic)
+    env.reset(seed=0)
+    beh = env.behaviors[3]
+    order = []
+    for _ in range(1500):
+        before, p = beh.target, env.true_pos[6]
+        env.step(0)
+        if beh.target != before:  # it was touching `before` at the start of this step
+            assert np.linalg.norm(p - np.array(beh.aux[before])) <= beh.TOUCH + 0.02
+            order.append(before)
+    assert len(order) >= 9 and set(order) == {0, 1, 2}
+    if not stochastic:
+        assert all((b - a) % 3 == 1 for a, b in zip(order, order[1:]))
+    assert all(a != b for a, b in zip(order, order[1:]))
+
+
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_peekaboo_comes_out_when_looked_at(stochastic):
+    env = PlayroomEnv("mixture", "peekaboo", stochastic)
+    env.reset(seed=0)
+    hide = np.array(env.behaviors[3].path_point(0.0))
+    out_gazed, out_not = [], []
+    rng = np.random.default_rng(0)
+    for t in range(3000):
+        env.step(int(rng.integers(1, 9)) if rng.random() < 0.15 else 0)  # dwell, then look elsewhere
+        out = np.linalg.norm(env.true_pos[6] - hide) > 0.5
+        (out_gazed if env.gazed == 3 else out_not).append(out)
+    assert len(out_gazed) > 100 and len(out_not) > 100
+    assert np.mean(out_gazed) > 0.5 and np.mean(out_not) < 0.25
+    assert np.mean(out_gazed) > 3 * np.mean(out_not)
+
+
+def test_peekaboo_hidden_behind_occluder():
+    env = PlayroomEnv("mixture", "peekaboo")
+    env.reset(seed=0, options={"gaze_deg": 135.0})  # looking at quadrant 1: agent hides
+    for _ in range(30):
+        env.step(0)
+    env.gaze_deg = envs.Area(3).bearing_deg  # look straight at it without giving it time to react
+    assert env.visible()[6] == 0.0  # in the FOV but behind the occluder
+    for _ in range(30):
+        env.step(0)
+    assert env.visible()[6] == 1.0  # it came out
+
+
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_mimic_copies_leader_at_lag(stochastic):
+    env = PlayroomEnv("mixture", "mimicry", stochastic)
+    env.reset(seed=0)
+    beh = env.behaviors[3]
+    pos, _ = run(env, 2000, action=0)
+    to_local = np.array([beh.area.u, beh.area.w]).T  # world offset @ to_local -> (r, t)
+    lead = np.diff(pos[:, 6] @ to_local, axis=0)  # (T, 2) leader velocity, local coordinates
+    mimic = np.diff(pos[:, 7] @ to_local, axis=0) * np.array([1.0, -1.0])  # mirrored back
+    L = beh.LAG
+
+    def corr(lag):
+        a, b = (lead[:-lag], mimic[lag:]) if lag else (lead, mimic)
+        return np.corrcoef(a.ravel(), b.ravel())[0, 1]
+
+    assert corr(L) > 0.95
+    assert corr(L) > corr(0) + (0.2 if stochastic else 0.01)
+
+
+def test_mask_agrees_with_picture():
+    rng = np.random.default_rng(0)
+    for animate in ANIMATE:
+        env = PlayroomEnv("mixture", animate, obs_mode="rgb")
+        env.reset(seed=0)
+        seen = unseen = 0
+        for _ in range(300):
+            img, _, _, _, info = env.step(int(rng.integers(9)))
+            background, _ = env.renderer._static(env.gaze_deg)
+            differs = np.any(img != (background * 255).astype(np.uint8), axis=2)  # (64, 64)
+            if not info["visible"].any():
+                assert not differs.any()  # nothing in view: no sphere pixels at all
+                unseen += 1
+                continue
+            seen += 1
+            g = math.radians(env.gaze_deg)
+            fwd, right = np.array([math.cos(g), math.sin(g)]), np.array([math.sin(g), -math.cos(g)])
+            for s in np.flatnonzero(info["visible"]):
+                t = info["true_pos"][s] @ fwd
+                uc = 31.5 + env.renderer.FOCAL * (info["true_pos"][s] @ right) / t
+                vc = 31.5 + env.renderer.FOCAL * (envs.CAM_H - envs.AGENT_R) / t
+                rho = env.renderer.FOCAL * envs.AGENT_R / t
+                vv, uu = np.mgrid[0:64, 0:64]
+                disc = (uu - uc) ** 2 + (vv - vc) ** 2 <= rho ** 2
+                assert (differs & disc).any(), (animate, s)  # a visible agent covers pixels
+        assert seen > 20 and unseen > 20
+
+
+def test_same_seed_same_trajectory():
+    def rollout(seed):
+        env = gym.make("Playroom-v0", world="mixture", animate="chasing", stochastic=True)
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        _, infos = run(env, 1000, seed=seed)
+        return np.array(out), np.array([i["true_pos"] for i in infos]), [i["visible_behavior"] for i in infos]
+
+    a, b, c = rollout(7), rollout(7), rollout(8)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
+    assert not np.array_equal(a[1], c[1])
+
+
+def test_agents_stay_in_their_play_areas():
+    for animate in ANIMATE:
+        for stochastic in (False, True):
+            env = PlayroomEnv("mixture", animate, stochastic)
+            env.reset(seed=0)
+            pos, _ = run(env, 20000 if stochastic else 3000, seed=1)
+            for s in env.slot_list:
+                c = np.array(env.areas[env.slot_quadrant[s]].c)
+                assert np.abs(pos[:, s] - c).max() <= envs.INNER + 0.02, (animate, stochastic, s)
+
+
+def test_validation_set():
+    for behavior in envs.BEHAVIORS:
+        v = validation_set(behavior, n=3, seed=0, T=30)
+        assert v["obs"].shape == (3, 31, OBS_DIM) and v["actions"].shape == (3, 30)
+        again = validation_set(behavior, n=3, seed=0, T=30)
+        assert np.array_equal(v["obs"], again["obs"])
+        assert not np.array_equal(v["obs"], validation_set(behavior, n=3, seed=1, T=30)["obs"])
+        q = v["quadrant"]
+        m = v["obs"][:, :, 2 * N_SLOTS + 2 * q]  # mask of the group's first slot
+        if behavior == "peekaboo":
+            assert set(np.unique(v["actions"])) == {0, 7, 8}
+        else:
+            assert np.all(v["actions"] == 0) and m.mean() > 0.99  # gaze fixed on the behaviour
+    aux = validation_set("reaching", n=2, seed=0)["obs"][:, 0, 3 * N_SLOTS:-2]
+    default = PlayroomEnv().default_aux.ravel() / envs.ROOM_HALF
+    assert not np.allclose(aux[0], default) and not np.allclose(aux[0], aux[1])  # objects moved
+
+
+def test_bad_inputs_raise_value_error():
+    with pytest.raises(ValueError, match="mixture"):
+        PlayroomEnv(world="ocean")
+    with pytest.raises(ValueError, match="peekaboo"):
+        PlayroomEnv(animate="dancing")
+    with pytest.raises(ValueError, match="oracle"):
+        PlayroomEnv(obs_mode="depth")
+    with pytest.raises(ValueError, match="True or False"):
+        PlayroomEnv(stochastic="yes")
+    with pytest.raises(ValueError, match="static"):
+        validation_set("dancing")
+    env = PlayroomEnv()
+    env.reset(seed=0)
+    for bad in (9, -1, 2.5, "a", None):
+        with pytest.raises(ValueError, match="0..8"):
+            env.step(bad)
+    env.step(np.int64(3))  # numpy integers are fine
