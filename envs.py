@@ -452,6 +452,19 @@ class PlayroomEnv(gym.Env):
         self.velocity_buf.set_float_buf(self.velocity)
         return space
 
+    # -- pickling (checkpoints that resume mid-episode): drop the C buffers and the render cache --
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("velocity_buf", None), state.pop("position_buf", None)
+        state["renderer"] = None
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        if "velocity" in state:
+            self.velocity_buf, self.position_buf = pymunk.batch.Buffer(), pymunk.batch.Buffer()
+            self.velocity_buf.set_float_buf(self.velocity)
+
     # -- gymnasium API ---------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         """options: {"aux": (4 * N_AUX, 2) array} places the auxiliary objects (validation cases),
@@ -720,7 +733,8 @@ class Renderer:
         return (m * 255).astype(np.uint8)
 
 
-gym.register(id="Playroom-v0", entry_point="envs:PlayroomEnv")
+if "Playroom-v0" not in gym.registry:  # `python envs.py` imports this file twice (as __main__ and envs)
+    gym.register(id="Playroom-v0", entry_point="envs:PlayroomEnv")
 
 
 # -- validation cases (Section 6, mu) -------------------------------------------------------------
@@ -815,15 +829,1213 @@ def playroom_main(argv=None):
         print(f"wrote {path}")
 
 
-# TEMPORARY during parallel development: VoxelMine lives in voxelmine_wip.py until merged here.
-try:
-    from voxelmine_wip import *  # noqa: F401,F403
-except Exception:  # the helper file may be mid-edit
-    pass
+# =====================================================================================
+# == VoxelMine (RWM paper, Sections 3.1.1 and 4) =====================================
+# =====================================================================================
+# A small Minecraft-like voxel world for the diamond ladder (stone -> iron -> gold -> diamond).
+# Read with ../shared/papers/002_d702232afccf10d0.txt: Section 3.1.1 (voxel observations, the
+# air / liquid / diggable / unbreakable masks that the graph constructor of rwm.py builds on) and
+# Section 4 (tasks, "blocks break fast", "born with the tools", Table 1's SR / SL / SVR).
+
+
+VOXELMINE_ID = "VoxelMine-v0"
+
+# -- blocks and semantic classes ------------------------------------------------------------
+AIR, WATER, LAVA, DIRT, GRASS, STONE, IRON, GOLD, DIAMOND, BEDROCK = range(10)
+UNKNOWN = 10  # observation only: a block the agent cannot see (not exposed to a visible open cell)
+NUM_BLOCK_IDS = 11  # ids 0..10 appear in observations
+BLOCK_NAMES = ("air", "water", "lava", "dirt", "grass", "stone", "iron", "gold", "diamond",
+               "bedrock", "unknown")
+
+# Semantic classes of Section 3.1.1: b^air, b^liq, b^dig, b^unb (b^solid = dig | unb).
+SEM_AIR, SEM_LIQUID, SEM_DIGGABLE, SEM_UNBREAKABLE, SEM_UNKNOWN = range(5)
+SEM_NAMES = ("air", "liquid", "diggable", "unbreakable", "unknown")
+# SEMANTIC[block_id] -> semantic class; index it with a whole voxel array: SEMANTIC[voxels].
+SEMANTIC = np.array([SEM_AIR, SEM_LIQUID, SEM_LIQUID, SEM_DIGGABLE, SEM_DIGGABLE, SEM_DIGGABLE,
+                     SEM_DIGGABLE, SEM_DIGGABLE, SEM_DIGGABLE, SEM_UNBREAKABLE, SEM_UNKNOWN],
+                    dtype=np.int8)
+IS_SOLID = np.isin(SEMANTIC, (SEM_DIGGABLE, SEM_UNBREAKABLE))  # (11,) bool: cannot be entered
+IS_TRANSPARENT = np.zeros(NUM_BLOCK_IDS, bool)                # (11,) bool: light/sight passes
+IS_TRANSPARENT[[AIR, WATER]] = True
+# Consecutive dig actions needed to break a block (calibration notes: dirt 1, stone 2, ore 3);
+# 0 = cannot be dug (air, liquids, bedrock).
+HARDNESS = np.array([0, 0, 0, 1, 1, 2, 3, 3, 3, 0, 0], dtype=np.int8)
+
+
+def semantic_class(block_ids):
+    """Map block ids (any int array, UNKNOWN allowed) to semantic classes SEM_* (same shape)."""
+    return SEMANTIC[np.asarray(block_ids)]
+
+
+def semantic_masks(block_ids):
+    """The paper's masks (Section 3.1.1) for an array of block ids: dict of bool arrays
+    air, liq, dig, unb, solid (= dig | unb) and unknown, each of the input's shape."""
+    sem = SEMANTIC[np.asarray(block_ids)]
+    m = {"air": sem == SEM_AIR, "liq": sem == SEM_LIQUID, "dig": sem == SEM_DIGGABLE,
+         "unb": sem == SEM_UNBREAKABLE, "unknown": sem == SEM_UNKNOWN}
+    m["solid"] = m["dig"] | m["unb"]
+    return m
+
+
+VOXELMINE_TASKS = ("stone", "iron", "gold", "diamond")
+LADDER = (STONE, IRON, GOLD, DIAMOND)                  # +1 reward the first time each is collected
+INVENTORY_ITEMS = (DIRT, STONE, IRON, GOLD, DIAMOND)   # obs["inventory"][i] counts this block
+_ITEM_SLOT = {DIRT: 0, GRASS: 0, STONE: 1, IRON: 2, GOLD: 3, DIAMOND: 4}  # grass drops dirt
+VOXELMINE_ACTIONS = ("noop", "forward", "turn_left", "turn_right", "dig_forward", "dig_forward_head",
+                     "dig_down", "dig_up", "place_forward", "up")
+(A_NOOP, A_FORWARD, A_LEFT, A_RIGHT, A_DIG_F, A_DIG_FH, A_DIG_DOWN, A_DIG_UP, A_PLACE,
+ A_UP) = range(10)
+# facing index -> (dx, dz); turn_right is +1 (right-handed, Y up: from +z, right is -x).
+FACING_DIRS = ((0, 1), (-1, 0), (0, -1), (1, 0))
+FACING_NAMES = ("+z", "-x", "-z", "+x")
+
+MAX_HEALTH = 10
+MAX_BREATH = 15        # steps with the head under water before drowning starts (1 health/step)
+REGEN_EVERY = 50       # +1 health every this many steps (not while drowning)
+SAFE_FALL = 3          # falls of more than this many blocks cost (fall - 3) health
+LAVA_HOPS = 2          # after flowing into a dug cell at once, lava spreads this many more hops ...
+LAVA_HOP_DELAY = 3     # ... one hop every this many steps (calibration notes: slow after 1st cell)
+INV_MAX = 9999
+
+PALETTE = np.array([  # RGB per block id (air = sky)
+    (135, 185, 235), (50, 90, 200), (235, 95, 20), (125, 85, 50), (85, 160, 60), (125, 125, 125),
+    (205, 160, 125), (245, 210, 40), (70, 235, 225), (35, 35, 35), (0, 0, 0)], dtype=np.float32)
+
+
+if VOXELMINE_ID not in gym.registry:
+    gym.register(id=VOXELMINE_ID, entry_point="envs:VoxelMineEnv")
+
+
+# -- world generation ----------------------------------------------------------------------
+def _interp_matrix(n, cells):
+    """(n, cells) linear-interpolation weights: a coarse axis of `cells` knots spread over n."""
+    pos = np.linspace(0, cells - 1, n)
+    i0 = np.minimum(pos.astype(int), cells - 2)
+    w = pos - i0
+    m = np.zeros((n, cells), np.float32)
+    m[np.arange(n), i0] = 1 - w
+    m[np.arange(n), i0 + 1] = w
+    return m
+
+
+def _smooth_noise(rng, shape, cell):
+    """Value noise in [-1, 1]-ish: random knots every `cell` voxels, (bi/tri)linear in between."""
+    coarse = [max(2, n // cell + 2) for n in shape]
+    g = rng.uniform(-1, 1, coarse).astype(np.float32)
+    for ax, n in enumerate(shape):
+        g = np.moveaxis(np.tensordot(_interp_matrix(n, coarse[ax]), np.moveaxis(g, ax, 0), 1), 0, ax)
+    return g
+
+
+def generate_world(rng, size=(32, 32, 32), diamond_veins_per_1024=4.0):
+    """Generate a world: (W, H, D) uint8 block ids indexed [x, y, z], Y up; plus spawn (x, y, z).
+
+    Layers (H = 32): bedrock at y = 0; stone; 2-4 dirt; grass on top at y ~ 0.56 H +- 5 (smooth
+    2-D noise); lakes (water) where the surface lies below sea level; worm caves where two 3-D
+    noise fields are both near zero (below the dirt); lava fills cave cells at y <= 3 plus a few
+    hidden 1-3 cell pockets at y 2-7. Ore veins (random-walk blobs that replace stone only):
+    iron y 5-18 (12 veins / 1024 columns, 2-6 cells), gold y 2-10 (6 / 1024, 2-5 cells), diamond
+    y 1-6 (`diamond_veins_per_1024`, 1-4 cells each). Bounds: 1 <= #diamond <= 4 * n_diamond_veins
+    with n_diamond_veins = max(1, round(diamond_veins_per_1024 * W * D / 1024)).
+    """
+    W, H, D = size
+    cols = W * D / 1024.0
+    world = np.full((W, H, D), STONE, np.uint8)
+    ys = np.arange(H)[None, :, None]
+    base = int(round(0.56 * H))
+    hn = 0.7 * _smooth_noise(rng, (W, D), 10) + 0.3 * _smooth_noise(rng, (W, D), 4)
+    height = np.clip(np.round(base + 5.0 * hn), 6, H - 6).astype(int)          # grass y
+    dirt = 2 + np.round(1.0 + _smooth_noise(rng, (W, D), 6)).astype(int)       # 2..4
+    h3 = height[:, None, :]
+    world[ys > h3] = AIR
+    world[(ys == h3)] = GRASS
+    world[(ys < h3) & (ys >= h3 - dirt[:, None, :])] = DIRT
+    sea = base - 2
+    lake = (ys > h3) & (ys <= sea)
+    world[lake] = WATER
+    world[(ys == h3) & (h3 < sea)] = DIRT  # lake floors are dirt
+    # worm caves: intersection of two noise "sheets" -> tubes
+    n1 = _smooth_noise(rng, size, 8)
+    n2 = _smooth_noise(rng, size, 8)
+    cave = (np.abs(n1) < 0.09) & (np.abs(n2) < 0.16) & (ys >= 1) & (ys <= h3 - dirt[:, None, :] - 1)
+    world[cave] = AIR
+    world[cave & (ys <= 3)] = LAVA
+    world[:, 0, :] = BEDROCK
+
+    def put_veins(block, n, ylo, yhi, kmin, kmax, force=False):
+        steps = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)])
+        placed = 0
+        for _ in range(n):
+            for _try in range(20):
+                s = np.array([rng.integers(0, W), rng.integers(ylo, yhi + 1), rng.integers(0, D)])
+                if world[s[0], s[1], s[2]] == STONE:
+                    break
+            k = int(rng.integers(kmin, kmax + 1))
+            pts = s + np.concatenate([[[0, 0, 0]], np.cumsum(steps[rng.integers(0, 6, k - 1)], 0)])
+            for x, y, z in pts:
+                if 0 <= x < W and ylo <= y <= yhi and 0 <= z < D and world[x, y, z] == STONE:
+                    world[x, y, z] = block
+                    placed += 1
+        if force and placed == 0:  # guarantee one: put it in any stone cell of the range
+            xs, yy, zs = np.nonzero(world[:, ylo:yhi + 1, :] == STONE)
+            i = int(rng.integers(0, len(xs)))
+            world[xs[i], yy[i] + ylo, zs[i]] = block
+
+    put_veins(IRON, max(1, round(12 * cols)), 5, min(18, H - 8), 2, 6)
+    put_veins(GOLD, max(1, round(6 * cols)), 2, 10, 2, 5)
+    put_veins(DIAMOND, max(1, round(diamond_veins_per_1024 * cols)), 1, 6, 1, 4, force=True)
+    for _ in range(max(1, round(4 * cols))):  # hidden lava pockets
+        x, y, z = int(rng.integers(1, W - 1)), int(rng.integers(2, 8)), int(rng.integers(1, D - 1))
+        for _k in range(int(rng.integers(1, 4))):
+            if 0 <= x < W and 0 <= z < D and world[x, y, z] == STONE:
+                world[x, y, z] = LAVA
+            x += int(rng.integers(-1, 2)) if rng.random() < 0.5 else 0
+            z += int(rng.integers(-1, 2))
+    # spawn on dry land away from the border
+    for _try in range(200):
+        x, z = int(rng.integers(2, W - 2)), int(rng.integers(2, D - 2))
+        y = int(height[x, z]) + 1
+        if world[x, y - 1, z] == GRASS and world[x, y, z] == AIR and world[x, y + 1, z] == AIR:
+            break
+    return world, (x, y, z)
+
+
+# -- first-person ray-cast tables ---------------------------------------------------------------
+_RAY_CACHE = {}
+
+
+def _ray_tables(res=64, hfov_deg=80.0, pitch_deg=-20.0, view=10.0):
+    """Per facing, the voxels each of res*res rays passes through, precomputed once by DDA.
+
+    The agent stands on integer cells and faces one of 4 directions, so each ray's voxel sequence
+    relative to the feet cell is fixed: rendering is one gather + argmax, no per-frame DDA.
+    Returns per facing: off (P, L, 3) int voxel offsets, face (P, L) int8 (entered face: 0/1 x,
+    2 top, 3 bottom, 4/5 z), dist (P, L) float32 entry distance (inf = beyond view), tex (P, L)
+    float32 shade (block-edge lines), up (P,) bool (ray points up: sky if nothing is hit)."""
+    key = (res, hfov_deg, pitch_deg, view)
+    if key in _RAY_CACHE:
+        return _RAY_CACHE[key]
+    out = []
+    L = int(3 * view) + 3
+    eye = np.array([0.5, 1.62, 0.5])
+    t = np.tan(np.radians(hfov_deg) / 2)
+    u = (np.arange(res) + 0.5) / res * 2 - 1
+    uu, vv = np.meshgrid(u, -u)  # (res, res): column -> right, row -> down
+    p = np.radians(pitch_deg)
+    for fx, fz in FACING_DIRS:
+        F = np.array([fx * np.cos(p), np.sin(p), fz * np.cos(p)])
+        R = np.array([-fz, 0.0, fx])
+        U = np.cross(R, F)
+        d = F[None] + t * uu.reshape(-1, 1) * R[None] + t * vv.reshape(-1, 1) * U[None]
+        d /= np.linalg.norm(d, axis=1, keepdims=True)                  # (P, 3)
+        P = d.shape[0]
+        cell = np.floor(np.broadcast_to(eye, (P, 3))).astype(int)
+        step = np.where(d > 0, 1, -1)
+        with np.errstate(divide="ignore"):
+            tdelta = np.abs(1.0 / d)
+            tmax = np.where(d > 0, (cell + 1 - eye) / d, (cell - eye) / d)
+        tmax[~np.isfinite(tmax)] = np.inf
+        offs = np.zeros((P, L, 3), int)
+        face = np.zeros((P, L), np.int8)
+        dist = np.zeros((P, L), np.float32)
+        tex = np.ones((P, L), np.float32)
+        offs[:, 0] = cell
+        face[:, 0] = 2
+        rows = np.arange(P)
+        for k in range(1, L):
+            ax = np.argmin(tmax, axis=1)
+            tk = tmax[rows, ax]
+            cell[rows, ax] += step[rows, ax]
+            tmax[rows, ax] += tdelta[rows, ax]
+            offs[:, k] = cell
+            face[:, k] = np.where(ax == 0, (step[:, 0] < 0).astype(int),
+                                  np.where(ax == 1, 2 + (step[:, 1] > 0), 4 + (step[:, 2] < 0)))
+            dist[:, k] = np.where(tk < view, tk, np.inf)
+            hit = eye + tk[:, None] * d                                 # entry point
+            fr = hit - np.floor(hit)
+            other = np.stack([np.where(ax == 0, fr[:, 1], fr[:, 0]),
+                              np.where(ax == 2, fr[:, 1], fr[:, 2])], 1)
+            edge = np.min(np.minimum(other, 1 - other), axis=1)
+            tex[:, k] = np.where(edge < 0.05, 0.72, 1.0) * (0.93 + 0.07 * np.sign(
+                np.sin(13.0 * other[:, 0]) * np.sin(11.0 * other[:, 1])))
+        keep = int(np.isfinite(dist).any(0).nonzero()[0].max()) + 1    # drop steps past the view
+        out.append(dict(off=offs[:, :keep], face=face[:, :keep], dist=dist[:, :keep],
+                        tex=tex[:, :keep], up=d[:, 1] > 0.0))
+    _RAY_CACHE[key] = out
+    return out
+
+
+FACE_SHADE = np.array([0.78, 0.78, 1.0, 0.5, 0.64, 0.64], np.float32)
+
+
+class VoxelMineEnv(gym.Env):
+    """Minecraft-like voxel mining (RWM paper, Sections 3.1.1 and 4), Y up, seeded numpy world.
+
+    Args:
+        task: "stone" | "iron" | "gold" | "diamond" (default) - the episode succeeds and ends when
+            this material is collected.
+        obs_mode: "voxels" (default) | "rgb" | "both".
+        size: int or (W, H, D) world size in blocks (default 32 -> 32x32x32; each >= 16).
+        max_steps: time budget (default 3000); reaching it truncates the episode.
+        radius: half-side of the observed cube (default 4 -> 9x9x9).
+        render_mode: None | "rgb_array" (first-person view beside a map of the known blocks).
+        diamond_veins_per_1024: diamond vein density (default 4 per 1,024 columns, y 1-6).
+        end_on_success: True (default): success ends the episode. False: it goes on until all
+            four ladder materials are collected, death or max_steps (used by evaluate_ladder).
+
+    Actions (Discrete(10)):
+        0 noop
+        1 forward          move one cell in the facing direction; steps up automatically onto a
+                           one-block ledge (needs head room); a two-block wall blocks
+        2 turn_left        facing -= 1 (mod 4)
+        3 turn_right       facing += 1 (mod 4); facings 0..3 = +z, -x, -z, +x
+        4 dig_forward      hit the block in front at feet level
+        5 dig_forward_head hit the block in front at head level
+        6 dig_down         hit the block under the feet (the agent then falls into the hole)
+        7 dig_up           hit the block above the head
+        8 place_forward    put a dirt (else stone) block in front at feet level (into air, water
+                           or lava - it plugs lava)
+        9 up               swim up one cell in water; on land "pillar": rise one cell and place a
+                           dirt/stone block under the feet (needs a free cell above the head)
+    A block breaks after HARDNESS consecutive dig actions on it (dirt/grass 1, stone 2, ores 3;
+    bedrock never) and goes into the inventory (grass drops dirt). Any other action resets the
+    count. The agent is two cells tall (feet, head).
+
+    Physics: gravity (falls are instant; more than 3 blocks cost fall - 3 health; water breaks a
+    fall); in water the agent sinks one cell per step unless it takes "up"; with the head under
+    water for more than 15 steps it loses 1 health per step; +1 health every 50 steps otherwise.
+    Entering lava kills. Lava flows into a cell that digging opens next to it (from the side or
+    above) at once, then spreads LAVA_HOPS = 2 more hops (sideways and down, into air) one hop
+    every 3 steps, then stops. Water does not flow.
+
+    Observation (Dict):
+        voxels (2R+1, 2R+1, 2R+1) uint8: block ids of the world-aligned cube [dx, dy, dz] around
+            the feet cell (agent feet at [R, R, R], head at [R, R+1, R]); a block is shown only
+            if it is an open (air/water) cell connected to the agent through open cells inside
+            the cube, or a block touching such a cell (6-neighbourhood); else UNKNOWN (10). Cells
+            outside the world read BEDROCK (the unbreakable border) at the sides and bottom and
+            AIR above.  (absent when obs_mode="rgb")
+        rgb (64, 64, 3) uint8: first-person ray-cast view (obs_mode "rgb"/"both").
+        position (3,) int32: feet cell (x, y, z).   facing: Discrete(4).
+        inventory (5,) int32: counts of dirt, stone, iron, gold, diamond.
+        health (1,) int32: 0..10.
+    Reward: +1 the first time each of stone, iron, gold, diamond is collected; -1 on death.
+    info: success, died, death_cause (None | "lava" | "fall" | "drowning"), collected_at (dict
+    material -> step of first collection), steps.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    OBS_MODES = ("voxels", "rgb", "both")
+
+    def __init__(self, task="diamond", obs_mode="voxels", size=32, max_steps=3000, radius=4,
+                 render_mode=None, diamond_veins_per_1024=4.0, end_on_success=True):
+        if task not in VOXELMINE_TASKS:
+            raise ValueError(f"unknown task {task!r}; allowed: {', '.join(VOXELMINE_TASKS)}")
+        if obs_mode not in self.OBS_MODES:
+            raise ValueError(f"unknown obs_mode {obs_mode!r}; allowed: {', '.join(self.OBS_MODES)}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None, 'rgb_array'")
+        if isinstance(size, (int, np.integer)):
+            size = (int(size),) * 3
+        size = tuple(int(s) for s in size)
+        if len(size) != 3 or min(size) < 16:
+            raise ValueError(f"size must be an int or (W, H, D) with every side >= 16, got {size}")
+        if int(max_steps) < 1:
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+        if not 1 <= int(radius) <= 8:
+            raise ValueError(f"radius must be in 1..8, got {radius}")
+        self.task, self.obs_mode, self.size = task, obs_mode, size
+        self.max_steps, self.radius, self.render_mode = int(max_steps), int(radius), render_mode
+        self.diamond_veins_per_1024 = float(diamond_veins_per_1024)
+        self.end_on_success = bool(end_on_success)
+        self.task_block = LADDER[VOXELMINE_TASKS.index(task)]
+        self.want_voxels = obs_mode in ("voxels", "both")
+        self.want_rgb = obs_mode in ("rgb", "both")
+        n = 2 * self.radius + 1
+        W, H, D = size
+        obs = {}
+        if self.want_voxels:
+            obs["voxels"] = spaces.Box(0, NUM_BLOCK_IDS - 1, (n, n, n), np.uint8)
+        if self.want_rgb:
+            obs["rgb"] = spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        obs["position"] = spaces.Box(0, max(size) - 1, (3,), np.int32)
+        obs["facing"] = spaces.Discrete(4)
+        obs["inventory"] = spaces.Box(0, INV_MAX, (5,), np.int32)
+        obs["health"] = spaces.Box(0, MAX_HEALTH, (1,), np.int32)
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Discrete(len(VOXELMINE_ACTIONS))
+        # padded grid: P cells of border; sides/bottom bedrock (unbreakable), above sky (air)
+        self.P = P = 12
+        self._shape = (W + 2 * P, H + 2 * P, D + 2 * P)
+        self._sy, self._sx = self._shape[2], self._shape[1] * self._shape[2]
+        # visibility bit-sets over the n^3 cube, bit index = dx*n*n + dy*n + dz
+        self._n = n
+        idx = np.arange(n ** 3).reshape(n, n, n)
+        dx, dy, dz = np.unravel_index(idx, (n, n, n))
+
+        def bits(mask):
+            return int.from_bytes(np.packbits(mask.ravel(), bitorder="little").tobytes(), "little")
+        self._full = (1 << n ** 3) - 1
+        self._m_zlo, self._m_zhi = bits(dz > 0), bits(dz < n - 1)
+        self._m_ylo, self._m_yhi = bits(dy > 0), bits(dy < n - 1)
+        c = self.radius
+        self._seed_bits = (1 << (c * n * n + c * n + c)) | (1 << (c * n * n + (c + 1) * n + c))
+        self._nbytes = (n ** 3 + 7) // 8
+        self._rays = None
+        self.grid = None
+
+    # -- helpers -------------------------------------------------------------------------------
+    @property
+    def world(self):
+        """(W, H, D) writable view of the true block ids (no padding). After writing to it, call
+        set_block or set_agent (they refresh the cached observation)."""
+        P = self.P
+        W, H, D = self.size
+        return self.grid[P:P + W, P:P + H, P:P + D]
+
+    @property
+    def agent_pos(self):
+        """Feet cell (x, y, z) in world coordinates (self.x/y/z are padded grid indices)."""
+        return (self.x - self.P, self.y - self.P, self.z - self.P)
+
+    def set_block(self, x, y, z, block):
+        """Set a world cell (for tests/tools); invalidates the observation cache."""
+        self.grid[x + self.P, y + self.P, z + self.P] = block
+        self._version += 1
+
+    def set_agent(self, x, y, z, facing=None):
+        """Teleport the agent (for tests/tools); no gravity is applied until the next step."""
+        self.x, self.y, self.z = int(x) + self.P, int(y) + self.P, int(z) + self.P
+        if facing is not None:
+            self.facing = int(facing) % 4
+        self._version += 1
+
+    # -- gym API ---------------------------------------------------------------------------------
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        world, (x, y, z) = generate_world(self.np_random, self.size, self.diamond_veins_per_1024)
+        P = self.P
+        W, H, D = self.size
+        g = np.full(self._shape, BEDROCK, np.uint8)
+        g[:, P + H:, :] = AIR  # sky above the world
+        g[P:P + W, P:P + H, P:P + D] = world
+        self.grid = g
+        self._flat = g.reshape(-1)
+        self.x, self.y, self.z = x + P, y + P, z + P
+        self.facing = int(self.np_random.integers(0, 4))
+        self.inventory = [0, 0, 0, 0, 0]
+        self.health, self.breath = MAX_HEALTH, MAX_BREATH
+        self.steps = 0
+        self._dig_cell, self._dig_count = None, 0
+        self._flows = []  # [frontier cells, hops left, steps to next hop]
+        self._version = 0
+        self._cache_key, self._cache_vox = None, None
+        self.collected_at = {}
+        self.died, self.death_cause, self.success, self._done = False, None, False, False
+        self._known = np.zeros(self._shape, bool) if self.render_mode else None
+        return self._obs(), self._info()
+
+    def step(self, action):
+        try:
+            a = int(action)
+            if a != action:
+                raise ValueError
+        except (TypeError, ValueError):
+            a = -1
+        if not 0 <= a < 10:
+            raise ValueError(f"invalid action {action!r}; allowed: 0..9 = "
+                             + ", ".join(f"{i} {n}" for i, n in enumerate(VOXELMINE_ACTIONS)))
+        if self.grid is None:
+            raise RuntimeError("call reset() before step()")
+        if self._done:
+            raise RuntimeError("episode is over; call reset()")
+        g = self.grid
+        x, y, z = self.x, self.y, self.z
+        reward = 0.0
+        self.steps += 1
+        if a < A_DIG_F or a > A_DIG_UP:
+            self._dig_cell = None
+        swam = False
+        if a == A_FORWARD:
+            dx, dz = FACING_DIRS[self.facing]
+            nx, nz = x + dx, z + dz
+            feet, head = g[nx, y, nz], g[nx, y + 1, nz]
+            if not IS_SOLID[feet] and not IS_SOLID[head]:
+                self.x, self.z = nx, nz
+                if feet == LAVA or head == LAVA:
+                    self._die("lava")
+            elif (IS_SOLID[feet] and not IS_SOLID[head] and not IS_SOLID[g[nx, y + 2, nz]]
+                  and not IS_SOLID[g[x, y + 2, z]] and y + 2 < self.P + self.size[1]):
+                self.x, self.y, self.z = nx, y + 1, nz  # one-block step up
+                if head == LAVA or g[nx, y + 2, nz] == LAVA or g[x, y + 2, z] == LAVA:
+                    self._die("lava")
+        elif a == A_LEFT:
+            self.facing = (self.facing - 1) % 4
+        elif a == A_RIGHT:
+            self.facing = (self.facing + 1) % 4
+        elif a <= A_DIG_UP:
+            if a == A_DIG_F:
+                dx, dz = FACING_DIRS[self.facing]
+                cell = (x + dx, y, z + dz)
+            elif a == A_DIG_FH:
+                dx, dz = FACING_DIRS[self.facing]
+                cell = (x + dx, y + 1, z + dz)
+            elif a == A_DIG_DOWN:
+                cell = (x, y - 1, z)
+            else:
+                cell = (x, y + 2, z)
+            b = int(g[cell])
+            hard = HARDNESS[b]
+            if hard:
+                if self._dig_cell == cell:
+                    self._dig_count += 1
+                else:
+                    self._dig_cell, self._dig_count = cell, 1
+                if self._dig_count >= hard:
+                    self._dig_cell = None
+                    g[cell] = AIR
+                    self._version += 1
+                    slot = _ITEM_SLOT[b]
+                    self.inventory[slot] = min(INV_MAX, self.inventory[slot] + 1)
+                    item = INVENTORY_ITEMS[slot]
+                    if item in LADDER and item not in self.collected_at:
+                        self.collected_at[item] = self.steps
+                        reward += 1.0
+                        if item == self.task_block:
+                            self.success = True
+                    self._maybe_lava_flow(cell)
+            else:
+                self._dig_cell = None
+        elif a == A_PLACE:
+            dx, dz = FACING_DIRS[self.facing]
+            cell = (x + dx, y, z + dz)
+            if not IS_SOLID[g[cell]] and self._take_block():
+                g[cell] = self._placed
+                self._version += 1
+        elif a == A_UP:
+            above = g[x, y + 2, z]
+            if y + 2 < self.P + self.size[1] and not IS_SOLID[above]:
+                if g[x, y, z] == WATER:
+                    self.y = y + 1
+                    swam = True
+                elif IS_SOLID[g[x, y - 1, z]] and self._take_block():
+                    g[x, y, z] = self._placed
+                    self._version += 1
+                    self.y = y + 1
+                if self.y != y and above == LAVA:
+                    self._die("lava")
+        won = (self.success and self.end_on_success) or len(self.collected_at) == len(LADDER)
+        if not won:  # a success ends the step before any hazard can strike
+            if not self.died:
+                self._gravity(swam)
+            if self._flows and not self.died:
+                self._lava_update()
+            if not self.died:
+                self._health_update()
+        if self.died:
+            reward -= 1.0
+        terminated = self.died or won
+        truncated = (not terminated) and self.steps >= self.max_steps
+        self._done = terminated or truncated
+        return self._obs(), reward, terminated, truncated, self._info()
+
+    # -- dynamics --------------------------------------------------------------------------------
+    def _take_block(self):
+        for slot, blk in ((0, DIRT), (1, STONE)):
+            if self.inventory[slot] > 0:
+                self.inventory[slot] -= 1
+                self._placed = blk
+                return True
+        return False
+
+    def _die(self, cause):
+        if not self.died:
+            self.died, self.death_cause, self.health = True, cause, 0
+
+    def _gravity(self, swam):
+        g = self.grid
+        x, y, z = self.x, self.y, self.z
+        if g[x, y, z] == WATER:
+            if not swam and not IS_SOLID[g[x, y - 1, z]]:  # sink one cell per step
+                self.y = y - 1
+                if g[x, y - 1, z] == LAVA:
+                    self._die("lava")
+            return
+        fall = 0
+        while not IS_SOLID[g[x, y - 1, z]]:
+            y -= 1
+            fall += 1
+            b = g[x, y, z]
+            if b == LAVA:
+                self.y = y
+                self._die("lava")
+                return
+            if b == WATER:
+                fall = 0
+                break
+        if fall:
+            self.y = y
+            self._version += 1
+            if fall > SAFE_FALL:
+                self.health -= fall - SAFE_FALL
+                if self.health <= 0:
+                    self._die("fall")
+
+    def _maybe_lava_flow(self, cell):
+        g = self.grid
+        x, y, z = cell
+        if LAVA in (g[x + 1, y, z], g[x - 1, y, z], g[x, y, z + 1], g[x, y, z - 1], g[x, y + 1, z]):
+            g[cell] = LAVA  # flows into the opened cell at once ...
+            # ... then slowly (+1: _lava_update runs later in this same step)
+            self._flows.append([[cell], LAVA_HOPS, LAVA_HOP_DELAY + 1])
+            self._check_in_lava()
+
+    def _lava_update(self):
+        g = self.grid
+        keep = []
+        for fl in self._flows:
+            fl[2] -= 1
+            if fl[2] > 0:
+                keep.append(fl)
+                continue
+            new = []
+            for (x, y, z) in fl[0]:
+                if g[x, y, z] != LAVA:  # plugged
+                    continue
+                for c in ((x + 1, y, z), (x - 1, y, z), (x, y, z + 1), (x, y, z - 1), (x, y - 1, z)):
+                    if g[c] == AIR:
+                        g[c] = LAVA
+                        new.append(c)
+            if new:
+                self._version += 1
+            fl[0], fl[1], fl[2] = new, fl[1] - 1, LAVA_HOP_DELAY
+            if new and fl[1] > 0:
+                keep.append(fl)
+        self._flows = keep
+        self._check_in_lava()
+
+    def _check_in_lava(self):
+        g = self.grid
+        if g[self.x, self.y, self.z] == LAVA or g[self.x, self.y + 1, self.z] == LAVA:
+            self._die("lava")
+
+    def _health_update(self):
+        if self.grid[self.x, self.y + 1, self.z] == WATER:
+            if self.breath > 0:
+                self.breath -= 1
+            else:
+                self.health -= 1
+                if self.health <= 0:
+                    self._die("drowning")
+                return
+        else:
+            self.breath = MAX_BREATH
+        if self.health < MAX_HEALTH and self.steps % REGEN_EVERY == 0:
+            self.health += 1
+
+    # -- observation -----------------------------------------------------------------------------
+    def _visible_cube(self):
+        """(cube, vis): the (n, n, n) true block ids around the feet and the visibility mask.
+
+        Flood fill from the agent's two cells through open (air/water) cells inside the cube,
+        then one more dilation to add the blocks touching them; done on 729-bit Python ints
+        (shift = move one cell), ~10x faster than numpy on such a small array."""
+        r, n = self.radius, self._n
+        x, y, z = self.x, self.y, self.z
+        cube = self.grid[x - r:x + r + 1, y - r:y + r + 1, z - r:z + r + 1]
+        op = int.from_bytes(np.packbits(IS_TRANSPARENT[cube].ravel(), bitorder="little").tobytes(),
+                            "little")
+        zlo, zhi, ylo, yhi, full, nn = self._m_zlo, self._m_zhi, self._m_ylo, self._m_yhi, self._full, n * n
+        reach = self._seed_bits & op
+        while True:
+            d = (reach | ((reach & zhi) << 1) | ((reach & zlo) >> 1) | ((reach & yhi) << n)
+                 | ((reach & ylo) >> n) | ((reach << nn) & full) | (reach >> nn))
+            d &= op
+            if d == reach:
+                break
+            reach = d
+        vis = (reach | ((reach & zhi) << 1) | ((reach & zlo) >> 1) | ((reach & yhi) << n)
+               | ((reach & ylo) >> n) | ((reach << nn) & full) | (reach >> nn))
+        vmask = np.unpackbits(np.frombuffer(vis.to_bytes(self._nbytes, "little"), np.uint8),
+                              bitorder="little", count=n ** 3).reshape(n, n, n).view(bool)
+        return cube, vmask
+
+    def _voxels(self):
+        key = (self.x, self.y, self.z, self._version)
+        if key != self._cache_key:
+            cube, vis = self._visible_cube()
+            self._cache_vox = np.where(vis, cube, np.uint8(UNKNOWN))
+            self._cache_key = key
+            if self._known is not None:
+                r = self.radius
+                self._known[self.x - r:self.x + r + 1, self.y - r:self.y + r + 1,
+                            self.z - r:self.z + r + 1] |= vis
+        return self._cache_vox
+
+    def _obs(self):
+        P = self.P
+        o = {}
+        if self.want_voxels:
+            o["voxels"] = self._voxels().copy()
+        elif self._known is not None:
+            self._voxels()
+        if self.want_rgb:
+            o["rgb"] = self.render_first_person()
+        o["position"] = np.array((self.x - P, self.y - P, self.z - P), np.int32)
+        o["facing"] = self.facing
+        o["inventory"] = np.array(self.inventory, np.int32)
+        o["health"] = np.array((max(0, self.health),), np.int32)
+        return o
+
+    def _info(self):
+        return {"success": self.success, "died": self.died, "death_cause": self.death_cause,
+                "collected_at": {BLOCK_NAMES[k]: v for k, v in self.collected_at.items()},
+                "steps": self.steps}
+
+    # -- rendering -------------------------------------------------------------------------------
+    def render_first_person(self):
+        """(64, 64, 3) uint8 first-person view: one gather of precomputed ray voxels + argmax."""
+        if self._rays is None:
+            sx, sy = self._sx, self._sy
+            self._rays = []
+            for t in _ray_tables():
+                o = t["off"]
+                flat = (o[..., 0] * sx + o[..., 1] * sy + o[..., 2]).astype(np.int64)
+                valid = np.isfinite(t["dist"])
+                # beyond the view distance: point at a known air cell (the eye's own head cell)
+                flat = np.where(valid, flat, flat[:, :1])
+                self._rays.append((flat, t))
+        flat, t = self._rays[self.facing]
+        base = self.x * self._sx + self.y * self._sy + self.z
+        vals = self._flat[flat + base]                                     # (P, L) block ids
+        opaque = ~IS_TRANSPARENT[vals]
+        hit = opaque.argmax(1)                                             # (P,)
+        rows = np.arange(vals.shape[0])
+        got = opaque[rows, hit]
+        blk = vals[rows, hit]
+        dist = t["dist"][rows, hit]
+        shade = FACE_SHADE[t["face"][rows, hit]] * t["tex"][rows, hit]
+        col = PALETTE[blk] * shade[:, None]
+        # open sky above the agent: far/missed rays fade to sky (above the horizon) or haze;
+        # underground they fade to dark
+        if IS_SOLID[self.grid[self.x, self.y + 2:, self.z]].any():
+            bg = np.broadcast_to(np.float32((14, 14, 18)), col.shape)
+        else:
+            bg = np.where(t["up"][:, None], PALETTE[AIR][None], np.float32((105, 130, 150)))
+        fog = np.clip(dist / 10.0, 0.0, 1.0)[:, None] ** 1.5
+        col = np.where(got[:, None], col * (1 - fog) + bg * fog, bg)
+        wet = ((vals == WATER) & (np.arange(vals.shape[1])[None] < np.where(got, hit, 99)[:, None])).sum(1)
+        if wet.any():
+            a = np.minimum(wet, 4)[:, None] / 6.0
+            col = col * (1 - a) + PALETTE[WATER] * a
+        return col.reshape(64, 64, 3).astype(np.uint8)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        fp = np.repeat(np.repeat(self.render_first_person(), 4, 0), 4, 1)  # (256, 256, 3)
+        side, top = self._map_panels()
+        panel = np.concatenate([side, top], 0)
+        h = fp.shape[0]
+        if panel.shape[0] != h:
+            idx = (np.arange(h) * panel.shape[0] // h)
+            panel = panel[idx]
+        return np.concatenate([fp, np.full((h, 4, 3), 255, np.uint8), panel], 1)
+
+    def _map_panels(self):
+        """Known-map panels: side view (x, y) at the agent's z, and top view (x, z) at the feet
+        level (open cells pale, ores and lava from the floor to above the head shown);
+        unknown = black, agent = red (pink: the cell it faces)."""
+        P = self.P
+        W, H, D = self.size
+        known = self._known[P:P + W, P:P + H, P:P + D] if self._known is not None else None
+        wv = self.world
+        ax, ay, az = self.x - P, self.y - P, self.z - P
+        if known is None:
+            known = np.ones_like(wv, bool)
+        ids = np.where(known, wv, UNKNOWN)
+        side = PALETTE[ids[:, :, az]].transpose(1, 0, 2)[::-1]             # (H, W, 3): up is up
+        side[H - 1 - ay, ax] = side[H - 2 - ay, ax] = (255, 0, 0)
+        band = ids[:, max(0, ay - 1):ay + 3, :]                           # floor .. above head
+        top_ids = ids[:, ay, :].copy()                                     # the feet level
+        for k in range(band.shape[1]):                                     # ores in the band show
+            ore = (band[:, k] >= IRON) & (band[:, k] <= DIAMOND) | (band[:, k] == LAVA)
+            top_ids[ore] = band[:, k][ore]
+        top = PALETTE[top_ids].transpose(1, 0, 2)                          # (D, W, 3)
+        top[(top_ids == AIR).T] = (215, 205, 170)                          # known open cells
+        top[az, ax] = (255, 0, 0)
+        dx, dz = FACING_DIRS[self.facing]
+        if 0 <= az + dz < D and 0 <= ax + dx < W:
+            top[az + dz, ax + dx] = (255, 140, 140)
+        s = 128 // max(W, H, D) if max(W, H, D) <= 128 else 1
+        side = np.kron(side, np.ones((max(1, s), max(1, s), 1)))
+        top = np.kron(top, np.ones((max(1, s), max(1, s), 1)))
+        wmax = max(side.shape[1], top.shape[1])
+        pad = lambda im: np.pad(im, ((0, 0), (0, wmax - im.shape[1]), (0, 0)))
+        return pad(side).astype(np.uint8), pad(top).astype(np.uint8)
+
+
+# -- metrics (RWM paper, Section 4 "Evaluation Metrics", Table 1) ------------------------------
+def _policy_fns(policy):
+    """Policy calling convention, used by every agent in the repo:
+    either an object with act(obs) -> int and optionally reset(env, obs) (called at the start
+    of every episode with the unwrapped env and the first observation), or a plain callable
+    policy(obs, env) -> int."""
+    if hasattr(policy, "act"):
+        reset = getattr(policy, "reset", None)
+        return (lambda env, obs: reset(env, obs)) if reset else (lambda env, obs: None), \
+            (lambda obs, env: policy.act(obs))
+    if callable(policy):
+        return (lambda env, obs: None), policy
+    raise ValueError("policy must have act(obs) (and optionally reset(env, obs)) or be a "
+                     "callable policy(obs, env) -> action")
+
+
+def _run_episode(env, policy, seed):
+    reset, act = _policy_fns(policy)
+    obs, info = env.reset(seed=seed)
+    reset(env.unwrapped, obs)
+    ret, done = 0.0, False
+    while not done:
+        obs, r, term, trunc, info = env.step(act(obs, env.unwrapped))
+        ret += r
+        done = term or trunc
+    return {"success": bool(info["success"]), "died": bool(info["died"]), "length": info["steps"],
+            "return": ret, "death_cause": info["death_cause"], "collected_at": info["collected_at"]}
+
+
+def _metrics(eps, key_len="length"):
+    n = len(eps)
+    succ = [e for e in eps if e["success"]]
+    return {"episodes": n,
+            "SR": len(succ) / n,                                              # success rate
+            "SL": float(np.mean([e[key_len] for e in succ])) if succ else float("nan"),
+            "SVR": sum(not e["died"] for e in eps) / n}                       # survival rate
+
+
+def evaluate(policy, task="diamond", episodes=100, seed=0, max_steps=3000, **env_kwargs):
+    """SR / SL / SVR of `policy` on `task` (RWM paper Table 1), as fractions in [0, 1].
+
+    Episode i runs with seed + i. SR = successful episodes / episodes; SL = mean steps to success
+    over successful episodes (nan if none); SVR = episodes that did not end in death / episodes
+    (a success or a time-out both survive). `policy`: see _policy_fns (object with act(obs) and
+    optional reset(env, obs), or a callable (obs, env) -> action). Returns a dict with SR, SL,
+    SVR, episodes, mean_return and per_episode (list of dicts: success, died, length, return,
+    death_cause, collected_at)."""
+    if task not in VOXELMINE_TASKS:
+        raise ValueError(f"unknown task {task!r}; allowed: {', '.join(VOXELMINE_TASKS)}")
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    env = gym.make(VOXELMINE_ID, task=task, max_steps=max_steps, **env_kwargs)
+    eps = [_run_episode(env, policy, seed + i) for i in range(int(episodes))]
+    env.close()
+    out = _metrics(eps)
+    out.update(task=task, mean_return=float(np.mean([e["return"] for e in eps])), per_episode=eps)
+    return out
+
+
+def ladder_metrics(per_episode):
+    """{task: {SR, SL, SVR, episodes}} from episodes run with end_on_success=False (see
+    evaluate_ladder): the task-T episode is the episode cut at the first collection of T."""
+    out = {}
+    for t in VOXELMINE_TASKS:
+        eps = [{"success": t in e["collected_at"], "died": e["died"] and t not in e["collected_at"],
+                "length": e["collected_at"].get(t, e["length"])} for e in per_episode]
+        out[t] = _metrics(eps)
+    return out
+
+
+def evaluate_ladder(policy, episodes=100, seed=0, max_steps=3000, **env_kwargs):
+    """All four tasks from the same episodes: {task: {SR, SL, SVR, episodes}}.
+
+    Episodes run with task="diamond", end_on_success=False (they go on until all four are
+    collected, death or max_steps). Exact for policies that do not look at the task or the
+    reward (random, ScriptedMiner): the task-T episode is this episode cut at the first
+    collection of T, so success = T collected, SL = the step it was collected, died = died
+    before collecting T."""
+    ev = evaluate(policy, "diamond", episodes, seed, max_steps, end_on_success=False, **env_kwargs)
+    return ladder_metrics(ev["per_episode"])
+
+
+class RandomMiner:
+    """Uniform random actions from its own generator (re-seeded with `seed` + episode count)."""
+
+    def __init__(self, seed=0, n_actions=len(VOXELMINE_ACTIONS)):
+        self.seed, self.n, self.k = seed, n_actions, 0
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, env=None, obs=None):
+        self.rng = np.random.default_rng((self.seed, self.k))
+        self.k += 1
+
+    def act(self, obs):
+        return int(self.rng.integers(self.n))
+
+
+class ScriptedMiner:
+    """A hand-written reference miner that uses only the observations (the upper-bound row).
+
+    Heuristic, in priority order each step:
+      1. Lava next to the feet/head (it is flowing in): plug it with place_forward if it is in
+         front at feet level, else flee 4 cells the other way.
+      2. Target ore: the nearest known iron/gold/diamond whose material is not yet in the
+         inventory (diamond first, then gold, then iron) within 12 cells: turn to it, tunnel
+         towards it (staircase down / dig up + pillar up for height) and dig it. A target that
+         cannot be reached or takes more than 80 steps is dropped.
+      3. Staircase down to the mining depth (feet y = `mine_y`, default 4, diamonds lie in
+         y 1-6): dig head and feet in front, step forward, dig down, repeat; turn right at the
+         world border or where the way is unsafe.
+      4. Branch-mine at that depth: 2-high tunnels along x in lanes 3 cells apart in z (a
+         boustrophedon over the world, from the lane nearest the agent), so every block of the
+         4-high band y 3-6 around the tunnels gets exposed.
+    Safety rules ("avoid known lava"; a cell once seen as lava counts as lava even after it is
+    plugged): never dig a block that has known lava beside or above it
+    (the lava would flow in), never step where the floor ahead is lava or a known drop > 3 or
+    an unknown drop, never dig down when the cell under the floor is known lava. Hidden lava
+    (unknown until exposed) still kills it sometimes. After 8 steps without progress it takes a
+    random action to get unstuck.
+    """
+
+    def __init__(self, mine_y=4, seed=0, reach=12):
+        self.mine_y, self.seed, self.reach, self.k = mine_y, seed, reach, 0
+
+    def reset(self, env, obs):
+        self.W, self.H, self.D = env.size
+        self.R = env.radius
+        self.m = np.full(env.size, UNKNOWN, np.uint8)  # fused known map (what the agent saw)
+        self.hot = np.zeros(env.size, bool)             # cells ever seen as lava (even if plugged)
+        self.rng = np.random.default_rng((self.seed, self.k))
+        self.k += 1
+        self.need_down, self.flee, self.flee_dir = False, 0, 0
+        self.target, self.target_steps, self.blacklist, self.ores = None, 0, set(), set()
+        self.last_pos, self.last_action, self.stuck = None, None, 0
+        self.wps, self.wp_steps = None, 0  # branch-mine waypoints (x, z) at the mining depth
+
+    # -- map ------------------------------------------------------------------------------------
+    def _update(self, obs):
+        x, y, z = (int(v) for v in obs["position"])
+        R, W, H, D = self.R, self.W, self.H, self.D
+        vox = obs["voxels"]
+        x0, y0, z0 = x - R, y - R, z - R
+        ax, ay, az = max(0, x0), max(0, y0), max(0, z0)
+        bx, by, bz = min(W, x + R + 1), min(H, y + R + 1), min(D, z + R + 1)
+        sub = vox[ax - x0:bx - x0, ay - y0:by - y0, az - z0:bz - z0]
+        view = self.m[ax:bx, ay:by, az:bz]
+        known = sub != UNKNOWN
+        view[known] = sub[known]
+        self.hot[ax:bx, ay:by, az:bz] |= sub == LAVA
+        ore = (sub >= IRON) & (sub <= DIAMOND)
+        if ore.any():
+            for i, j, k in zip(*np.nonzero(ore)):
+                self.ores.add((int(i) + ax, int(j) + ay, int(k) + az))
+
+    def get(self, x, y, z):
+        if x < 0 or z < 0 or y < 0 or x >= self.W or z >= self.D:
+            return BEDROCK
+        if y >= self.H:
+            return AIR
+        return LAVA if self.hot[x, y, z] else int(self.m[x, y, z])
+
+    def solid(self, b):
+        return b == UNKNOWN or IS_SOLID[b]
+
+    def lava_adj(self, x, y, z):
+        """Known lava beside or above cell (x, y, z): digging it would let lava flow in."""
+        g = self.get
+        return LAVA in (g(x + 1, y, z), g(x - 1, y, z), g(x, y, z + 1), g(x, y, z - 1), g(x, y + 1, z))
+
+    # -- moves (each returns an action or None = not possible / unsafe) --------------------------
+    def turn_to(self, fdir):
+        return A_RIGHT if (fdir - self.f) % 4 in (1, 2) else A_LEFT
+
+    def tunnel(self, fdir):
+        """One step of a 2-high tunnel towards facing fdir: turn, dig head, dig feet or step;
+        None if that way is blocked or unsafe (checked before turning)."""
+        a = self._tunnel(fdir)
+        if a is not None and self.f != fdir:
+            return self.turn_to(fdir)
+        return a
+
+    def _tunnel(self, fdir):
+        x, y, z = self.p
+        dx, dz = FACING_DIRS[fdir]
+        fx, fz = x + dx, z + dz
+        if not (0 < fx < self.W - 1 and 0 < fz < self.D - 1):
+            return None
+        a, b = self.get(fx, y + 1, fz), self.get(fx, y, fz)
+        if a == LAVA or b == LAVA:
+            return None
+        if self.solid(a):
+            return None if a == BEDROCK or self.lava_adj(fx, y + 1, fz) else A_DIG_FH
+        if self.solid(b):
+            return None if b == BEDROCK or self.lava_adj(fx, y, fz) else A_DIG_F
+        for k in range(1, 6):  # the drop ahead: floor must be known, no lava, <= 3
+            c = self.get(fx, y - k, fz)
+            if c == LAVA or c == UNKNOWN or (k > SAFE_FALL and not IS_SOLID[c]):
+                return None
+            if IS_SOLID[c]:
+                break
+        return A_FORWARD
+
+    def dig_down(self):
+        x, y, z = self.p
+        b = self.get(x, y - 1, z)
+        if b == BEDROCK or not self.solid(b) or self.lava_adj(x, y - 1, z) or self.get(x, y - 2, z) == LAVA:
+            return None
+        return A_DIG_DOWN
+
+    def climb(self):
+        x, y, z = self.p
+        b = self.get(x, y + 2, z)
+        if y + 2 >= self.H - 1 or b == LAVA:
+            return None
+        if self.solid(b):
+            return None if b == BEDROCK or self.lava_adj(x, y + 2, z) else A_DIG_UP
+        return A_UP if self.inv[0] + self.inv[1] > 0 else None
+
+    def stair_down(self, fdir):
+        if self.need_down:
+            a = self.dig_down()
+            if a is not None:
+                return a
+            self.need_down = False
+        return self.tunnel(fdir)
+
+    def approach(self, t):
+        x, y, z = self.p
+        dx, dy, dz = t[0] - x, t[1] - y, t[2] - z
+        if dx == 0 and dz == 0:
+            if dy < 0:
+                return self.dig_down()
+            if dy == 2 and not self.lava_adj(*t):
+                return A_DIG_UP
+            return self.climb()
+        fdir = (FACING_DIRS.index((int(np.sign(dx)), 0)) if abs(dx) >= abs(dz)
+                else FACING_DIRS.index((0, int(np.sign(dz)))))
+        if abs(dx) + abs(dz) == 1 and dy in (0, 1):
+            if self.lava_adj(*t):
+                return None
+            return self.turn_to(fdir) if self.f != fdir else (A_DIG_F if dy == 0 else A_DIG_FH)
+        if dy > 1:
+            return self.climb()
+        if dy < 0:
+            return self.stair_down(fdir)
+        return self.tunnel(fdir)
+
+    def _plan(self):
+        """Waypoints of the branch-mine: lanes along x, 3 cells apart in z, alternating ends,
+        starting with the lane nearest the agent and sweeping to +z, then back to -z."""
+        x, _, z = self.p
+        lanes = list(range(1, self.D - 1, 3))
+        k = min(range(len(lanes)), key=lambda i: abs(lanes[i] - z))
+        order = lanes[k:] + lanes[:k][::-1]
+        far = self.W - 2 if x < self.W // 2 else 1
+        wps = []
+        for lz in order:
+            near = 1 if far == self.W - 2 else self.W - 2
+            wps += [(near, lz), (far, lz)] if wps else [(x, lz), (far, lz)]
+            far = near
+        return wps
+
+    def branch(self):
+        """Go to the waypoints in turn, tunnelling along the longer axis first (the other if
+        that one is blocked); an unreachable waypoint (or one taking too long) is skipped."""
+        if self.wps is None:
+            self.wps, self.wp_steps = self._plan(), 0
+        x, _, z = self.p
+        while self.wps:
+            wx, wz = self.wps[0]
+            if (x, z) == (wx, wz) or self.wp_steps > 6 * (abs(wx - x) + abs(wz - z)) + 60:
+                self.wps.pop(0)
+                self.wp_steps = 0
+                continue
+            self.wp_steps += 1
+            dirs = []
+            if wx != x:
+                dirs.append(3 if wx > x else 1)
+            if wz != z:
+                dirs.append(0 if wz > z else 2)
+            if len(dirs) == 2 and abs(wz - z) > abs(wx - x):
+                dirs.reverse()
+            for fd in dirs:
+                a = self.tunnel(fd)
+                if a is not None:
+                    return a
+            self.wps.pop(0)
+            self.wp_steps = 0
+        self.wps = None  # swept everything: start again
+        return A_RIGHT
+
+    # -- policy ----------------------------------------------------------------------------------
+    def act(self, obs):
+        self._update(obs)
+        x, y, z = self.p = tuple(int(v) for v in obs["position"])
+        self.f, self.inv = int(obs["facing"]), obs["inventory"]
+        moved = self.last_pos is not None and self.p != self.last_pos
+        if moved:
+            lx, ly, lz = self.last_pos
+            if y < ly:
+                self.need_down = False
+            elif (x, z) != (lx, lz):
+                self.need_down = True
+                if self.flee:
+                    self.flee -= 1
+        a = self._decide()
+        if a is None or (a in (A_LEFT, A_RIGHT) and not moved):
+            self.stuck += 1
+        elif a not in (A_LEFT, A_RIGHT):
+            self.stuck = 0 if moved or a != self.last_action else self.stuck
+        if a is None or self.stuck > 8:
+            a = int(self.rng.choice([A_FORWARD, A_LEFT, A_RIGHT, A_DIG_F, A_DIG_FH, A_UP]))
+            self.stuck = 0
+        self.last_pos, self.last_action = self.p, a
+        return a
+
+    def _decide(self):
+        x, y, z = self.p
+        g = self.get
+        # 1. flowing lava next to us: plug or flee
+        dx, dz = FACING_DIRS[self.f]
+        if g(x + dx, y, z + dz) == LAVA and self.inv[0] + self.inv[1] > 0:
+            return A_PLACE
+        for fd, (ddx, ddz) in enumerate(FACING_DIRS):
+            if LAVA in (g(x + ddx, y, z + ddz), g(x + ddx, y + 1, z + ddz)):
+                self.flee, self.flee_dir = 4, (fd + 2) % 4
+        if g(x, y + 2, z) == LAVA and not self.flee:
+            self.flee, self.flee_dir = 4, (self.f + 2) % 4
+        if self.flee:
+            a = self.tunnel(self.flee_dir)
+            if a is not None:
+                return a
+            for fd in range(4):
+                if fd != (self.flee_dir + 2) % 4 and self.tunnel(fd) is not None:
+                    self.flee_dir = fd
+                    return self.tunnel(fd)
+            self.flee = 0
+        # 2. ores
+        if self.target is not None and (g(*self.target) not in (IRON, GOLD, DIAMOND)
+                                        or self.target_steps > 80):
+            if self.target_steps > 80:
+                self.blacklist.add(self.target)
+            self.target = None
+        if self.target is None:
+            best = None
+            for o in list(self.ores):
+                b = g(*o)
+                if b not in (IRON, GOLD, DIAMOND):
+                    self.ores.discard(o)
+                    continue
+                if o in self.blacklist or self.inv[_ITEM_SLOT[b]] > 0:
+                    continue
+                d = abs(o[0] - x) + abs(o[1] - y) + abs(o[2] - z)
+                if d <= self.reach:
+                    key = (-b, d)
+                    if best is None or key < best[0]:
+                        best = (key, o)
+            if best is not None:
+                self.target, self.target_steps = best[1], 0
+        if self.target is not None:
+            self.target_steps += 1
+            a = self.approach(self.target)
+            if a is not None:
+                return a
+            self.blacklist.add(self.target)
+            self.target = None
+        # 3. staircase down, 4. branch-mine
+        if y > self.mine_y:
+            a = self.stair_down(self.f)
+            if a is None:
+                return A_RIGHT
+            return a
+        if y < self.mine_y - 1:
+            a = self.climb()
+            if a is not None:
+                return a
+        return self.branch()
+
+
+
+# -- python envs.py voxelmine --------------------------------------------------------------------
+def voxelmine_bench(steps=20000, resets=50, frames=500, seed=0, size=32):
+    """Speed on one core: voxels-mode steps/s (random actions, step only), reset ms, rgb
+    frames/s (obs_mode="rgb" steps/s). Returns a dict."""
+    out = {}
+    env = VoxelMineEnv(size=size, max_steps=10 ** 9)
+    t0 = time.perf_counter()
+    for i in range(resets):
+        env.reset(seed=seed + i)
+    out["reset_ms"] = (time.perf_counter() - t0) / resets * 1e3
+    for mode, n, key in (("voxels", steps, "voxels_steps_per_s"), ("rgb", frames, "rgb_frames_per_s")):
+        env = VoxelMineEnv(obs_mode=mode, size=size, max_steps=10 ** 9)
+        env.reset(seed=seed)
+        acts = np.random.default_rng(seed).integers(0, len(VOXELMINE_ACTIONS), n)
+        dt = 0.0
+        t0 = time.perf_counter()
+        for a in acts:
+            _, _, term, trunc, _ = env.step(int(a))
+            if term or trunc:
+                dt += time.perf_counter() - t0
+                env.reset()
+                t0 = time.perf_counter()
+        out[key] = n / (dt + time.perf_counter() - t0)
+    return out
+
+
+def voxelmine_main(argv=None):
+    p = argparse.ArgumentParser(prog="python envs.py voxelmine",
+                                description="Random and scripted miners in VoxelMine: SR/SL/SVR per task, "
+                                            "steps/s and a GIF; --bench prints the speed figures.")
+    p.add_argument("--episodes", type=int, default=100, help="seeded episodes per agent")
+    p.add_argument("--seed", type=int, default=0, help="first episode seed (episode i uses seed + i)")
+    p.add_argument("--max-steps", type=int, default=3000, help="time budget per episode")
+    p.add_argument("--size", type=int, default=32, help="world side (W = H = D)")
+    p.add_argument("--gif-steps", type=int, default=300, help="frames of the scripted-miner GIF (0: none)")
+    p.add_argument("--out", default="runs/envs/voxelmine", help="output folder for the GIF")
+    p.add_argument("--bench", action="store_true", help="only print the speed figures")
+    args = p.parse_args(argv)
+    if args.episodes < 1 or args.max_steps < 1 or args.size < 16:
+        p.error("need --episodes >= 1, --max-steps >= 1, --size >= 16")
+    if args.bench:
+        b = voxelmine_bench(seed=args.seed, size=args.size)
+        print(f"voxelmine {args.size}^3, one core: voxels {b['voxels_steps_per_s']:,.0f} steps/s | "
+              f"reset {b['reset_ms']:.1f} ms | rgb {b['rgb_frames_per_s']:,.0f} frames/s")
+        return b
+    results = {}
+    for name, agent in (("random", RandomMiner(args.seed)), ("scripted", ScriptedMiner(seed=args.seed))):
+        t0 = time.perf_counter()
+        ev = evaluate(agent, "diamond", args.episodes, args.seed, args.max_steps,
+                      end_on_success=False, size=args.size)
+        dt = time.perf_counter() - t0
+        res = results[name] = ladder_metrics(ev["per_episode"])
+        n = sum(e["length"] for e in ev["per_episode"])
+        print(f"\n{name} agent, {args.episodes} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}), "
+              f"max_steps {args.max_steps}, {args.size}^3: {n / dt:,.0f} steps/s (agent + env, one core)")
+        print(f"{'task':8s} {'SR %':>6s} {'SL':>7s} {'SVR %':>6s}")
+        for t in VOXELMINE_TASKS:
+            r = res[t]
+            sl = "-" if np.isnan(r["SL"]) else f"{r['SL']:.0f}"
+            print(f"{t:8s} {100 * r['SR']:6.1f} {sl:>7s} {100 * r['SVR']:6.1f}")
+    b = voxelmine_bench(steps=5000, resets=10, frames=200, seed=args.seed, size=args.size)
+    print(f"\nspeed (one core): voxels {b['voxels_steps_per_s']:,.0f} steps/s | reset {b['reset_ms']:.1f} ms"
+          f" | rgb {b['rgb_frames_per_s']:,.0f} frames/s")
+    if args.gif_steps > 0:
+        env = VoxelMineEnv(size=args.size, render_mode="rgb_array", max_steps=args.gif_steps)
+        agent = ScriptedMiner(seed=args.seed)
+        obs, _ = env.reset(seed=args.seed)
+        agent.reset(env, obs)
+        frames, done = [env.render()], False
+        while not done:
+            obs, _, term, trunc, _ = env.step(agent.act(obs))
+            frames.append(env.render())
+            done = term or trunc
+        path = os.path.join(args.out, "scripted_miner.gif")
+        save_gif(frames, path)
+        print(f"wrote {path} ({len(frames)} frames)")
+    return results
 
 
 if __name__ == "__main__":
-    commands = {"playroom": playroom_main, "voxelmine": globals().get("voxelmine_main")}
+    commands = {"playroom": playroom_main, "voxelmine": voxelmine_main}
     if len(sys.argv) < 2 or sys.argv[1] not in commands or sys.argv[1] in ("-h", "--help"):
         print(__doc__.strip())
         print("\nusage: python envs.py {playroom,voxelmine} [--help]")
