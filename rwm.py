@@ -1,0 +1,487 @@
+"""Relational World Model (RWM): *Embodied Graph: a Relational World Model*, all of it in this file.
+Read with ../shared/papers/002_d702232afccf10d0.txt: Section 2 (the embodied graph), 3.1.1 (the
+dynamic embodied graph constructor, Eq. 6-10) and 3.1.2 (the graph-guided macro-action generator,
+Eq. 11). This part is numpy only; nothing here imports the environment: the block-id -> semantic
+class table comes in as an argument (VoxelMine's is envs.SEMANTIC).
+
+Coordinates: Y up. The ROI grid map is a cube of S x S x S cells indexed [x, y, z] with the agent's
+feet cell at its centre (c, c, c), c = S // 2; the agent is two cells tall (feet, head), as Eq. 6
+assumes.
+"""
+import dataclasses
+import functools
+
+import numpy as np
+
+
+# -- config ---------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class GraphConfig:
+    S: int = 33                  # ROI side in cells (cubic S x S x S map, agent feet at the centre)
+    T: int = 8                   # Eq. 7: dilation iterations per step
+    step_moves: bool = True      # Eq. 7: also link one-block step-up/down cells (False: literal N_6)
+    H_b: int = 8                 # horizontal sectors (by bearing around the agent)
+    band_edges: tuple = (-1, 2)  # y-bands by dy = y - y_agent: below dy < -1 <= level < 2 <= above
+    K: int = 3                   # Eq. 11: top-K candidates kept per type x sector
+    knn_k: int = 3               # kNN edges into each object node (from its k nearest nodes)
+    N_max: int = 96              # max nodes incl. the agent (nearest components kept), for padding
+    alpha_fc: float = 1.0        # Eq. 11 frontier: weight of contact c_n
+    alpha_fv: float = 0.5        # Eq. 11 frontier: weight of volume v_n
+    alpha_fd: float = 0.1        # Eq. 11 frontier: weight of distance d_n (per cell)
+    alpha_dc: float = 0.5        # Eq. 11 digband: weight of contact c_n
+    alpha_dv: float = 0.5        # Eq. 11 digband: weight of volume v_n
+    alpha_dd: float = 0.1        # Eq. 11 digband: weight of distance d_n (per cell)
+    alpha_dy: float = 0.3        # Eq. 11 digband: weight of the downward term d_y (per cell)
+    alpha_risk: float = 2.0      # risk term: weight of -exp(-d_lava / rho) (paper silent, see Eq. 11)
+    risk_radius: float = 3.0     # risk term: rho, decay length in cells of the lava risk
+
+
+# Semantic classes of Section 3.1.1 (b^air, b^liq, b^dig, b^unb) plus "unknown". A table
+# semantic_of_id[block_id] -> class must use this order (VoxelMine's envs.SEMANTIC does).
+SEM_AIR, SEM_LIQUID, SEM_DIGGABLE, SEM_UNBREAKABLE, SEM_UNKNOWN = range(5)
+AGENT, FRONTIER, DIGBAND = 0, 1, 2                  # node types
+NODE_FEATURES = ("is_agent", "is_frontier", "is_digband", "log1p_area", "contact",
+                 "dx", "dz", "dist", "dy")           # Eq. 10 (+ dy, see _node_features)
+EDGE_FEATURES = ("is_star", "is_knn", "dist")
+MACRO_ATTRS = NODE_FEATURES + ("below", "level", "above", "v", "risk", "score")
+H4 = ((1, 0), (-1, 0), (0, 1), (0, -1))            # horizontal (dx, dz) moves
+
+
+# -- grid operators (numpy slicing, no loops over cells) -------------------------------------------
+@functools.lru_cache(maxsize=4096)
+def _slices(shape, d):
+    """Destination and source slices so that out[dst] = a[src] means out[i] = a[i - d].
+    shape, d: tuples of ints."""
+    d = [min(max(k, -n), n) for n, k in zip(shape, d)]
+    dst = tuple(slice(max(k, 0), n + min(k, 0)) for n, k in zip(shape, d))
+    src = tuple(slice(max(-k, 0), n - max(k, 0)) for n, k in zip(shape, d))
+    return dst, src
+
+
+def shift(a, d, fill):
+    """a moved by offset d (out[i] = a[i - d]); cells moved in from outside get fill. Same shape."""
+    out = np.full_like(a, fill)
+    dst, src = _slices(a.shape, tuple(int(k) for k in d))
+    out[dst] = a[src]
+    return out
+
+
+def _or_shifted(out, a, d):
+    """In place: out[i] |= a[i - d] wherever i - d lies inside the grid. d: tuple of ints."""
+    dst, src = _slices(a.shape, d)
+    out[dst] |= a[src]
+
+
+def n6(a):
+    """N_6 of Eq. 7-9: a (S, S, S) bool dilated by the 6-neighbourhood (a itself included)."""
+    out = a.copy()
+    for axis in range(3):
+        for k in (1, -1):
+            _or_shifted(out, a, tuple(k if i == axis else 0 for i in range(3)))
+    return out
+
+
+def face_count(other, outside):
+    """(S, S, S) int8: how many of each cell's 6 faces touch `other` (cells beyond the grid count as
+    `outside`, a bool)."""
+    p = np.pad(other, 1, constant_values=outside).astype(np.int8)
+    return (p[:-2, 1:-1, 1:-1] + p[2:, 1:-1, 1:-1] + p[1:-1, :-2, 1:-1] + p[1:-1, 2:, 1:-1]
+            + p[1:-1, 1:-1, :-2] + p[1:-1, 1:-1, 2:])
+
+
+# -- ROI grid map fusion (3.1.1) -------------------------------------------------------------------
+class RoiMap:
+    """ROI grid map M of Section 3.1.1: block ids of an S x S x S cube centred on the agent.
+
+    grid (S, S, S) uint8 is indexed [x, y, z] (Y up); ROI cell i is world cell i + origin, with
+    origin = agent_pos - c. semantic_of_id (num_ids,) int maps block id -> SEM_* class; the id whose
+    class is SEM_UNKNOWN fills cells never seen.
+    """
+
+    def __init__(self, S, semantic_of_id):
+        self.S, self.c = int(S), int(S) // 2
+        self.semantic_of_id = np.asarray(semantic_of_id)
+        unknown = np.flatnonzero(self.semantic_of_id == SEM_UNKNOWN)
+        if len(unknown) == 0:
+            raise ValueError("semantic_of_id has no block id of class SEM_UNKNOWN (4)")
+        self.unknown_id = int(unknown[0])
+        self.reset()
+
+    def reset(self):
+        """Forget everything: all cells UNKNOWN, no agent position yet."""
+        self.grid = np.full((self.S,) * 3, self.unknown_id, np.uint8)  # (S, S, S)
+        self.agent_pos = None
+
+    @property
+    def origin(self):
+        """(3,) int64: world coordinates of ROI cell (0, 0, 0)."""
+        return self.agent_pos - self.c
+
+    def update(self, local_cube, agent_pos):
+        """Re-centre on agent_pos, then fuse one observation.
+
+        local_cube (n, n, n) block ids, world-aligned, agent feet at its centre (n odd, n <= S);
+        agent_pos (3,) int world feet cell. Known blocks overwrite the map, UNKNOWN keeps memory.
+        Returns the re-centring offset delta (3,) int (new agent_pos - old), so that arrays kept in
+        the ROI frame can follow with shift(a, -delta, fill).
+        """
+        cube = np.asarray(local_cube)
+        r = cube.shape[0] // 2
+        if cube.shape != (2 * r + 1,) * 3 or 2 * r + 1 > self.S:
+            raise ValueError(f"local_cube must be an odd cube of side <= S={self.S}, got {cube.shape}")
+        agent_pos = np.asarray(agent_pos, np.int64).reshape(3)
+        delta = np.zeros(3, np.int64) if self.agent_pos is None else agent_pos - self.agent_pos
+        if delta.any():  # re-centre: cells that stay inside keep their memory
+            self.grid = shift(self.grid, -delta, self.unknown_id)
+        self.agent_pos = agent_pos
+        view = self.grid[self.c - r:self.c + r + 1, self.c - r:self.c + r + 1, self.c - r:self.c + r + 1]
+        known = self.semantic_of_id[cube] != SEM_UNKNOWN  # (n, n, n) bool
+        view[known] = cube[known]
+        return delta
+
+
+# -- semantic masks and regions (Eq. 6-9) ----------------------------------------------------------
+def semantic_masks(grid, semantic_of_id):
+    """Section 3.1.1 masks of a block-id grid (S, S, S): dict of (S, S, S) bool arrays
+    air, liq, dig, unb, unknown and solid = dig | unb."""
+    sem = np.asarray(semantic_of_id)[grid]
+    m = {"air": sem == SEM_AIR, "liq": sem == SEM_LIQUID, "dig": sem == SEM_DIGGABLE,
+         "unb": sem == SEM_UNBREAKABLE, "unknown": sem == SEM_UNKNOWN}
+    m["solid"] = m["dig"] | m["unb"]  # b^solid = b^dig v b^unb
+    return m
+
+
+def walkable(air, solid):
+    """Eq. 6: r^walk[x,y,z] = air[x,y,z] & air[x,y+1,z] & solid[x,y-1,z]. (S, S, S) bool in, out.
+    Cells beyond the grid count as neither air nor solid."""
+    return air & shift(air, (0, -1, 0), False) & shift(solid, (0, 1, 0), False)
+
+
+def reachable(seed, walk, air, T, step_moves=True):
+    """Eq. 7: S_t = T-iteration dilation of the seed inside the walkable region.
+
+    seed, walk, air (S, S, S) bool. Each iteration adds the walkable cells that are a move away
+    from S: the 6-neighbours N_6(S) (as Eq. 7), plus, if step_moves, the one-block step up/down
+    onto a horizontal neighbour, which needs head room above the lower cell (air at y + 2).
+    Returns S_t (S, S, S) bool; it equals the BFS closure of the seed when every walkable cell of
+    the seed's component is at most T moves away.
+    """
+    # paper silent: under Eq. 6 N_6 alone never links two floor levels (a 2-tall agent's vertical
+    # neighbour is never walkable), so one-block steps, the moves VoxelMine's agent makes, are added.
+    clear = walk & shift(air, (0, -2, 0), False)  # (S, S, S): lower end of a step, head room above
+    S = seed.copy()
+    for _ in range(int(T)):
+        grow = n6(S)  # Eq. 7: N_6(S)
+        if step_moves:
+            down = np.zeros_like(S)
+            for dx, dz in H4:
+                _or_shifted(grow, S & clear, (dx, 1, dz))   # step up from a clear cell of S
+                _or_shifted(down, S, (-dx, -1, -dz))        # step down onto a clear cell
+            grow |= down & clear
+        new = S | (walk & grow)  # Eq. 7: S v (r^walk & N(S))
+        if np.array_equal(new, S):  # converged early: the remaining iterations change nothing
+            break
+        S = new
+    return S
+
+
+def frontier_mask(solid, S_t):
+    """Eq. 8: frontier = N_6(b^unb v b^dig) & S_t. (S, S, S) bool in, out.
+    The paper writes S_0 in Eq. 8-9; we read it as the current reachable region S_t of Eq. 7.
+    Note: under Eq. 6 every walkable cell touches its floor, so this is S_t minus non-walkable
+    seed cells; the unexplored side of a frontier is measured by its contact (see graph_nodes)."""
+    return n6(solid) & S_t
+
+
+def digband_mask(S_t, dig):
+    """Eq. 9: digband = N_6(S_t) & b^dig. (S, S, S) bool in, out."""
+    return n6(S_t) & dig
+
+
+# -- y-bands, sectors, connected components (3.1.1) ------------------------------------------------
+def band_of_dy(dy, band_edges):
+    """y-band of each offset dy (int array): 0 below, 1 level, 2 above (edges as in GraphConfig)."""
+    return np.searchsorted(np.asarray(band_edges), dy, side="right")
+
+
+def sector_map(S, H_b):
+    """(S, S) int: horizontal sector 0..H_b-1 of each (x, z) column by bearing atan2(dz, dx) around
+    the centre column; the centre column itself gets the sector of bearing 0 (paper silent)."""
+    d = np.arange(S) - S // 2
+    theta = np.arctan2(d[None, :], d[:, None])  # [x, z]
+    return (np.floor((theta + np.pi) / (2 * np.pi / H_b)).astype(np.int64)) % H_b
+
+
+_OFFSETS_3x3 = [(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0)]
+
+
+def connected_components(mask, group=None):
+    """2-D connected components by iterated 3x3 max-propagation of labels.
+
+    mask (..., H, W) bool: independent 2-D maps (leading dims are a batch). group (H, W) int or
+    None: cells link only to 3x3 neighbours of the same group (sectors). Returns (labels, n):
+    labels (..., H, W) int64, 0 off the mask, 1..n per component (8-connected), numbered in
+    raster order of each component's last cell.
+    """
+    m = mask.reshape(-1, *mask.shape[-2:])  # (B, H, W)
+    B, H, W = m.shape
+    g = np.zeros((H, W), np.int64) if group is None else group
+    gp = np.pad(g, 1, constant_values=-1)
+    same = [gp[1 + i:1 + i + H, 1 + j:1 + j + W] == g for i, j in _OFFSETS_3x3]  # (H, W) bool each:
+    # neighbour (x+i, z+j) exists and is in the same group
+    lab = np.where(m, np.arange(1, m.size + 1).reshape(m.shape), 0)  # unique start labels
+    while True:
+        p = np.pad(lab, ((0, 0), (1, 1), (1, 1)))
+        new = lab.copy()
+        for (i, j), ok in zip(_OFFSETS_3x3, same):
+            np.maximum(new, p[:, 1 + i:1 + i + H, 1 + j:1 + j + W] * ok, out=new)  # 3x3 max-propagation
+        new *= m
+        # pointer jumping (same fixpoint, fewer iterations): label l started at flat cell l - 1,
+        # which lies in the same component and by now holds a label >= l
+        new = np.where(m, np.maximum(new, new.ravel()[new - 1]), 0)
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    uniq, inv = np.unique(lab, return_inverse=True)
+    if uniq[0] != 0:  # no background cell: shift so that components start at 1
+        inv = inv + 1
+    n = len(uniq) - (uniq[0] == 0)
+    return inv.reshape(mask.shape).astype(np.int64), int(n)
+
+
+# -- embodied graph (Section 2, Eq. 10) -------------------------------------------------------------
+@dataclasses.dataclass
+class EmbodiedGraph:
+    """Padded embodied graph G^t (Section 2): node 0 is the agent, nodes 1.. are frontier/digband
+    components, padding after them. N = N_max, E = (N_max - 1) * (1 + knn_k). Coordinates in
+    cells; offsets relative to the agent's feet cell; world cells absolute."""
+    node_feat: np.ndarray   # (N, 9) float32, Eq. 10 features, columns NODE_FEATURES
+    node_mask: np.ndarray   # (N,) bool
+    node_type: np.ndarray   # (N,) int64: AGENT, FRONTIER, DIGBAND; -1 padding
+    band: np.ndarray        # (N,) int64: 0 below, 1 level, 2 above (-1 agent/padding)
+    sector: np.ndarray      # (N,) int64: 0..H_b-1 (-1 agent/padding)
+    area: np.ndarray        # (N,) float32: A_L, cells of the y-compressed 2-D component
+    volume: np.ndarray      # (N,) float32: V_n, 3-D cells of the component
+    contact: np.ndarray     # (N,) float32: C_L, faces touching the unexplored (frontier) or S_t (digband)
+    centroid: np.ndarray    # (N, 3) float32: (x_bar, y_bar, z_bar) - agent feet
+    dist: np.ndarray        # (N,) float32: d_L, |centroid|
+    target: np.ndarray      # (N, 3) int64: world cell of the component nearest its centroid
+    lava_dist: np.ndarray   # (N,) float32: distance target -> nearest known hazard cell (inf: none)
+    edge_index: np.ndarray  # (E, 2) int64: (src, dst) node indices; padding (0, 0)
+    edge_feat: np.ndarray   # (E, 3) float32, columns EDGE_FEATURES
+    edge_mask: np.ndarray   # (E,) bool
+
+
+def graph_nodes(frontier, digband, S_t, unexplored, hazard, cfg):
+    """Components of 3.1.1 and their attributes (Eq. 10).
+
+    frontier, digband, S_t, unexplored, hazard (S, S, S) bool in the ROI frame, agent feet at the
+    centre. Each mask is split into the three y-bands, compressed along y (any cell in the band)
+    and labelled per sector by connected_components. Returns a dict of per-component arrays (n,):
+    type, band, sector, area, volume, contact, centroid (n, 3) relative to the agent, dist,
+    target (n, 3) ROI cell, lava_dist.
+    """
+    S, c = frontier.shape[0], frontier.shape[0] // 2
+    band_y = band_of_dy(np.arange(S) - c, cfg.band_edges)  # (S,)
+    sectors = sector_map(S, cfg.H_b)                         # (S, S)
+    masks = (frontier, digband)
+    # compression along y: (2 types, 3 bands, S, S)
+    proj = np.stack([np.stack([mk[:, band_y == b, :].any(axis=1) for b in range(3)]) for mk in masks])
+    lab, n = connected_components(proj, group=sectors)
+    t2, b2, x2, z2 = np.nonzero(lab)                          # 2-D component cells
+    k2 = lab[t2, b2, x2, z2] - 1
+    area = np.bincount(k2, minlength=n).astype(np.float64)
+    ctype, cband, csector = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
+    ctype[k2], cband[k2], csector[k2] = t2 + 1, b2, sectors[x2, z2]
+    # 3-D cells of each component; C_L: frontier faces on UNKNOWN/outside, digband faces on S_t
+    # (paper silent on what "contact" touches; Eq. 8 makes a frontier a part of S_t, so its
+    # exploration gain is its contact with the unexplored; 3.1.2 names S_t for the dig bands)
+    contacts = (face_count(unexplored, True), face_count(S_t, False))
+    cells, k3, w = [], [], []
+    for t in range(2):
+        xs, ys, zs = np.nonzero(masks[t])
+        cells.append(np.stack([xs, ys, zs], 1))
+        k3.append(lab[t, band_y[ys], xs, zs] - 1)
+        w.append(contacts[t][xs, ys, zs])
+    cells, k3, w = np.concatenate(cells), np.concatenate(k3), np.concatenate(w)  # (m, 3), (m,), (m,)
+    volume = np.bincount(k3, minlength=n).astype(np.float64)
+    contact = np.bincount(k3, w, minlength=n)
+    cen = np.stack([np.bincount(k2, x2, minlength=n) / np.maximum(area, 1),
+                    np.bincount(k3, cells[:, 1], minlength=n) / np.maximum(volume, 1),
+                    np.bincount(k2, z2, minlength=n) / np.maximum(area, 1)], 1) - c  # (n, 3)
+    # target: the component's 3-D cell nearest its centroid (paper silent: a cell to walk/dig to)
+    d2 = ((cells - c - cen[k3]) ** 2).sum(1)
+    order = np.lexsort((d2, k3))
+    first = order[np.r_[True, k3[order][1:] != k3[order][:-1]]] if len(order) else order
+    target = np.zeros((n, 3), np.int64)
+    target[k3[first]] = cells[first]
+    lava = np.argwhere(hazard)  # (L, 3): known hazard cells inside the ROI
+    lava_dist = np.full(n, np.inf)
+    if len(lava) and n:
+        lava_dist = np.sqrt(((target[:, None, :] - lava[None]) ** 2).sum(-1)).min(1)
+    return {"type": ctype, "band": cband, "sector": csector, "area": area, "volume": volume,
+            "contact": contact, "centroid": cen, "dist": np.sqrt((cen ** 2).sum(1)),
+            "target": target, "lava_dist": lava_dist}
+
+
+def _node_features(nodes):
+    """Eq. 10: h_L = [type, log(1 + A_L), C_L, (x_bar_L, z_bar_L), d_L], one row per node, plus dy
+    (paper silent: y-compression drops height, so y_bar - y_agent is appended; it tells the bands
+    apart). nodes: dict of (N,) arrays incl. the agent row. Returns (N, 9) float32."""
+    onehot = np.eye(3)[nodes["type"]]
+    cen = nodes["centroid"]
+    return np.concatenate([onehot, np.log1p(nodes["area"])[:, None], nodes["contact"][:, None],
+                           cen[:, [0, 2]], nodes["dist"][:, None], cen[:, [1]]], 1).astype(np.float32)
+
+
+def assemble_graph(nodes, origin, cfg):
+    """Embodied graph of Section 2 from the component table of graph_nodes.
+
+    Keeps the N_max - 1 nearest components (paper silent on a cap), adds the agent as node 0, star
+    edges agent -> node and kNN edges (each node's knn_k nearest other nodes by centroid -> node),
+    edge features (type one-hot, distance), and pads everything. origin (3,) int: world cell of ROI
+    cell (0, 0, 0). Returns an EmbodiedGraph.
+    """
+    N, k = cfg.N_max, cfg.knn_k
+    keep = np.argsort(nodes["dist"], kind="stable")[:N - 1]
+    n = len(keep)
+    agent = {"type": [AGENT], "band": [-1], "sector": [-1], "area": [0.0], "volume": [0.0],
+             "contact": [0.0], "centroid": np.zeros((1, 3)), "dist": [0.0],
+             "target": np.full((1, 3), cfg.S // 2), "lava_dist": [np.inf]}  # agent: its feet cell
+    rows = {key: np.concatenate([np.asarray(agent[key]), v[keep]]) for key, v in nodes.items()}
+    rows["target"] = rows["target"] + np.asarray(origin)  # ROI cell -> world cell
+    rows["type"] = rows["type"].astype(np.int64)
+    feat = _node_features(rows)
+
+    def pad(a, fill):
+        out = np.full((N,) + a.shape[1:], fill, dtype=a.dtype)
+        out[:n + 1] = a
+        return out
+
+    # star edges agent -> node (Section 2, "from S_0 to each node") and kNN edges among the nodes
+    src = [np.zeros(n, np.int64)]
+    dst = [np.arange(1, n + 1)]
+    efeat = [np.stack([np.ones(n), np.zeros(n), rows["dist"][1:]], 1)]
+    kk = min(k, n - 1)
+    if kk > 0:
+        cen = rows["centroid"][1:]
+        dmat = np.sqrt(((cen[:, None] - cen[None]) ** 2).sum(-1))
+        np.fill_diagonal(dmat, np.inf)
+        nbr = np.argsort(dmat, axis=1, kind="stable")[:, :kk]  # (n, kk)
+        src.append(nbr.ravel() + 1)
+        dst.append(np.repeat(np.arange(1, n + 1), kk))
+        efeat.append(np.stack([np.zeros(n * kk), np.ones(n * kk),
+                               np.take_along_axis(dmat, nbr, 1).ravel()], 1))
+    src, dst, efeat = np.concatenate(src), np.concatenate(dst), np.concatenate(efeat)
+    E, e = (N - 1) * (1 + k), len(src)
+    edge_index, edge_feat = np.zeros((E, 2), np.int64), np.zeros((E, 3), np.float32)
+    edge_index[:e, 0], edge_index[:e, 1], edge_feat[:e] = src, dst, efeat
+    dtype = {"type": np.int64, "band": np.int64, "sector": np.int64, "target": np.int64}
+    fill = {"type": -1, "band": -1, "sector": -1, "lava_dist": np.inf}
+    cols = {key: pad(v.astype(dtype.get(key, np.float32)), fill.get(key, 0)) for key, v in rows.items()}
+    cols["node_type"] = cols.pop("type")
+    return EmbodiedGraph(node_feat=pad(feat, 0.0), node_mask=pad(np.ones(n + 1, bool), False),
+                         edge_index=edge_index, edge_feat=edge_feat, edge_mask=np.arange(E) < e, **cols)
+
+
+class EmbodiedGraphConstructor:
+    """Dynamic embodied graph constructor (Section 3.1.1): history fusion + rule-based graph.
+
+    cfg: GraphConfig; semantic_of_id (num_ids,) int: block id -> SEM_* class; hazard_ids: block ids
+    that count as lava for the risk term. update(local_cube, agent_pos) fuses one observation and
+    returns the EmbodiedGraph; the last masks (S, S, S) bool stay readable as attributes: masks,
+    walk, reachable (S_t), frontier, digband, hazard.
+    """
+
+    def __init__(self, cfg, semantic_of_id, hazard_ids=()):
+        self.cfg = cfg
+        self.roi = RoiMap(cfg.S, semantic_of_id)
+        self.is_hazard = np.isin(np.arange(len(self.roi.semantic_of_id)), hazard_ids)  # (num_ids,)
+        self.reset()
+
+    def reset(self):
+        """New episode: empty map, empty reachable region."""
+        self.roi.reset()
+        self.reachable = np.zeros((self.cfg.S,) * 3, bool)
+
+    def update(self, local_cube, agent_pos):
+        """Fuse local_cube (n, n, n) block ids around agent_pos (3,) world feet cell; return G^t."""
+        cfg, c = self.cfg, self.cfg.S // 2
+        delta = self.roi.update(local_cube, agent_pos)
+        prev = shift(self.reachable, -delta, False)  # S_{t-1} in the re-centred frame
+        m = self.masks = semantic_masks(self.roi.grid, self.roi.semantic_of_id)
+        self.walk = walkable(m["air"], m["solid"])                          # Eq. 6
+        # Eq. 7 starts from S_{t-1}; paper silent: cells that stopped being walkable drop out
+        seed = prev & self.walk
+        seed[c, c, c] = True  # the agent's own cell
+        self.reachable = reachable(seed, self.walk, m["air"], cfg.T, cfg.step_moves)  # Eq. 7
+        self.frontier = frontier_mask(m["solid"], self.reachable)           # Eq. 8
+        self.digband = digband_mask(self.reachable, m["dig"])               # Eq. 9
+        self.hazard = self.is_hazard[self.roi.grid]
+        nodes = graph_nodes(self.frontier, self.digband, self.reachable, m["unknown"],
+                            self.hazard, cfg)                               # Eq. 10
+        return assemble_graph(nodes, self.roi.origin, cfg)
+
+
+# -- graph-guided macro-action generator (3.1.2, Eq. 11) --------------------------------------------
+def availability_score(node_type, c, v, d, dy_down, lava_dist, cfg):
+    """Eq. 11 availability s_n plus a lava-risk term. All (N,) arrays: node_type (FRONTIER/DIGBAND),
+    contact c_n, volume v_n, distance d_n, downward depth d_y (>= 0), distance to known lava.
+    Returns s_n (N,) float64 (other node types get -inf)."""
+    s_f = cfg.alpha_fc * c + cfg.alpha_fv * v - cfg.alpha_fd * d                         # Eq. 11, frontier
+    s_d = cfg.alpha_dc * c + cfg.alpha_dv * v - cfg.alpha_dd * d + cfg.alpha_dy * dy_down  # Eq. 11, digband
+    s = np.where(node_type == FRONTIER, s_f, np.where(node_type == DIGBAND, s_d, -np.inf))
+    # paper silent (the abstract's "potential risks"): s_n -= alpha_risk * exp(-d_lava / rho)
+    return s - cfg.alpha_risk * np.exp(-np.asarray(lava_dist, np.float64) / cfg.risk_radius)
+
+
+@dataclasses.dataclass
+class MacroActions:
+    """Candidate macro-actions of 3.1.2 in M = 2 * H_b * K fixed slots: slot (type, sector, rank)
+    is at index ((type - 1) * H_b + sector) * K + rank, rank 0 the best s_n of that type x sector."""
+    valid: np.ndarray   # (M,) bool
+    node: np.ndarray    # (M,) int64: node index in the EmbodiedGraph (-1 padding)
+    type: np.ndarray    # (M,) int64: FRONTIER or DIGBAND (-1 padding)
+    sector: np.ndarray  # (M,) int64
+    band: np.ndarray    # (M,) int64: 0 below, 1 level, 2 above (-1 padding)
+    target: np.ndarray  # (M, 3) int64: world cell to walk to (frontier) or dig into (digband)
+    score: np.ndarray   # (M,) float32: s_n (-inf padding)
+    attrs: np.ndarray   # (M, 15) float32: columns MACRO_ATTRS (zeros for padding)
+
+
+def generate_macro_actions(graph, cfg):
+    """Graph-guided macro-action generator (3.1.2): score every object node by Eq. 11 and keep the
+    top-K per type x sector (bands share a sector, as the paper bins by sector only).
+
+    graph: EmbodiedGraph; cfg: GraphConfig (alpha_*, risk, H_b, K). Returns MacroActions.
+    """
+    H_b, K = cfg.H_b, cfg.K
+    c = np.log1p(graph.contact)  # paper silent on scaling: log counts, like Eq. 10's log(1 + A)
+    v = np.log1p(graph.volume)
+    dy_down = np.maximum(0.0, -graph.centroid[:, 1])  # d_y: depth of the node below the agent's feet
+    s = availability_score(graph.node_type, c, v, graph.dist, dy_down, graph.lava_dist, cfg)
+    idx = np.flatnonzero(graph.node_mask & (graph.node_type > AGENT))
+    group = (graph.node_type[idx] - 1) * H_b + graph.sector[idx]
+    order = np.lexsort((-s[idx], group))        # by group, best score first
+    idx, group = idx[order], group[order]
+    first = np.searchsorted(group, group)      # index of each group's first entry
+    rank = np.arange(len(idx)) - first
+    idx, slot = idx[rank < K], (group * K + rank)[rank < K]
+    M = 2 * H_b * K
+    node = np.full(M, -1, np.int64)
+    node[slot] = idx
+    valid = node >= 0
+    risk = np.exp(-graph.lava_dist.astype(np.float64) / cfg.risk_radius)
+    band1h = np.eye(3)[np.clip(graph.band, 0, 2)]  # (N, 3); agent/padding rows are never taken
+    attrs = np.concatenate([graph.node_feat, band1h, v[:, None], risk[:, None],
+                            np.where(np.isfinite(s), s, 0.0)[:, None]], 1)  # (N, 15)
+
+    def take(a, fill):
+        out = np.full((M,) + a.shape[1:], fill, dtype=a.dtype)
+        out[valid] = a[node[valid]]
+        return out
+
+    return MacroActions(valid=valid, node=node, type=take(graph.node_type, -1),
+                        sector=take(graph.sector, -1), band=take(graph.band, -1),
+                        target=take(graph.target, 0), score=take(s.astype(np.float32), -np.inf),
+                        attrs=take(attrs.astype(np.float32), 0.0))
