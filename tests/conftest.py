@@ -3,6 +3,11 @@ import os
 import sys
 
 import pytest
+import torch
+
+# One thread per test process: the models here are small, and a second thread on a busy 2-core
+# machine slows torch down several-fold instead of speeding it up.
+torch.set_num_threads(1)
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

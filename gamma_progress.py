@@ -1,0 +1,565 @@
+"""γ-Progress Active World Model Learning (Kim et al., ICML 2020), all of it in this file.
+
+Read with ../shared/papers/000_e8d981ff6e8a77af.txt: Section 4 (Eq. 3-6), Section 5 and Algorithm 1.
+A curious agent at the centre of the Playroom (envs.py) rotates its gaze; a world model of one
+LSTM component per behaviour group I_k learns to predict the agents it sees; a DQN controller is
+rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential moving average of θ_new.
+
+Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, minutes on a laptop)
+     python gamma_progress.py --animate reaching --seed 1 --gif
+"""
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import pickle
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from tqdm import tqdm
+
+import envs
+
+# -- config ----------------------------------------------------------------------------------------
+
+
+def arg(default, help, **kw):
+    """A Config field with its --help text (and argparse extras such as choices)."""
+    return field(default=default, metadata={"help": help, **kw})
+
+
+@dataclass
+class Config:
+    world: str = arg("mixture", "Playroom world: static/periodic/noise/animate, or three noise + animate",
+                     choices=tuple(envs.WORLDS))
+    animate: str = arg("chasing", "animate behaviour of quadrant 3", choices=envs.ANIMATE)
+    stochastic: bool = arg(False, "stochastic variants of the behaviours")
+    steps: int = arg(20_000, "environment steps")
+    seed: int = arg(0, "seeds numpy, torch and the env")
+    gamma: float = arg(0.9995, "Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new after every world-model update")
+    tau_in: int = arg(4, "world-model input window τ_in (steps)")
+    tau_out: int = arg(2, "world-model output window τ_out (steps)")
+    hidden: int = arg(64, "LSTM and MLP width of each component network")
+    wm_lr: float = arg(1e-3, "world-model Adam step size η_ω")
+    batch: int = arg(64, "windows per update (world model and DQN share the batch b_j, Algorithm 1)")
+    buffer: int = arg(0, "replay: sample from the most recent N steps (0: all of them)")
+    update_every: int = arg(2, "env steps per update round (1: every step)")
+    updates: int = arg(1, "M: updates per round (Algorithm 1)")
+    q_hidden: int = arg(512, "controller MLP width (Section 5: 2 layers of 512)")
+    q_lr: float = arg(1e-4, "DQN Adam step size η_Q")
+    q_discount: float = arg(0.9, "DQN discount of the curiosity reward")
+    target_every: int = arg(250, "DQN updates between target-network syncs")
+    eps_start: float = arg(1.0, "ε-greedy: initial ε")
+    eps_end: float = arg(0.05, "ε-greedy: final ε")
+    eps_decay: float = arg(0.2, "ε-greedy: fraction of the run over which ε decays linearly")
+    prefill: int = arg(500, "random steps before the first update")
+    eval_every: int = arg(1000, "steps between evaluations (validation loss, attention, checkpoint)")
+    val_episodes: int = arg(8, "validation trajectories per behaviour")
+    val_len: int = arg(40, "steps per validation trajectory")
+    device: str = arg("auto", "auto | cpu | cuda", choices=("auto", "cpu", "cuda"))
+    threads: int = arg(1, "torch CPU threads (1: small LSTM updates gain little from 2, and lose a lot on a busy machine)")
+    name: str = arg("", "run name (default: <world>_<animate>[_stoch]_s<seed>)")
+    out: str = arg("runs/gamma_progress", "parent folder of the run folder")
+    resume: bool = arg(False, "continue the run in the run folder from its checkpoint")
+    quiet: bool = arg(False, "no progress bar")
+    gif: bool = arg(False, "save a first-person + top-down GIF of the learned policy at the end")
+    preset: str = arg("", "'paper': the paper's scale (flags given explicitly still win)", choices=("", "paper"))
+
+
+# Paper scale: Figure 3 evaluates every 5000 steps; the total is in the missing Appendix E (our choice).
+PRESETS = {"paper": dict(steps=200_000, eval_every=5000, hidden=128, update_every=1)}
+
+
+def check(cfg):
+    """Impossible configs, as one message (None if fine)."""
+    problems = [f"--{k.replace('_', '-')} must be >= {lo}" for k, lo in
+                (("steps", 1), ("tau_in", 1), ("tau_out", 1), ("hidden", 1), ("batch", 1), ("update_every", 1),
+                 ("updates", 1), ("q_hidden", 1), ("target_every", 1), ("eval_every", 1), ("val_episodes", 1),
+                 ("threads", 1), ("buffer", 0), ("prefill", 0)) if getattr(cfg, k) < lo]
+    problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "eps_start", "eps_end", "eps_decay", "q_discount")
+                 if not 0.0 <= getattr(cfg, k) <= 1.0]
+    if cfg.val_len < cfg.tau_in + cfg.tau_out:
+        problems.append("--val-len must be >= tau_in + tau_out")
+    if cfg.buffer and cfg.buffer < cfg.batch + cfg.tau_in + cfg.tau_out:
+        problems.append("--buffer must hold at least batch + tau_in + tau_out steps")
+    return "; ".join(problems) or None
+
+
+def parse_config(argv=None, config_cls=Config, presets=PRESETS, description=__doc__):
+    """argparse generated from the dataclass; a preset fills what the command line leaves unset."""
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(config_cls):
+        flag, meta = "--" + f.name.replace("_", "-"), dict(f.metadata)
+        meta["help"] += f" (default: {f.default!r})"
+        if f.type in (bool, "bool"):
+            p.add_argument(flag, action="store_true", default=argparse.SUPPRESS, **meta)
+        else:
+            p.add_argument(flag, type=type(f.default), default=argparse.SUPPRESS, **meta)
+    given = vars(p.parse_args(argv))
+    cfg = dataclasses.replace(config_cls(), **presets.get(given.get("preset", ""), {}))
+    cfg = dataclasses.replace(cfg, **given)
+    problem = check(cfg)
+    if problem:
+        p.error(problem)
+    return cfg
+
+
+# -- world model (Section 5) ----------------------------------------------------------------------
+# x_t = (x_ext, x_aux, x_ego) from the env's encoding oracle; x_ext = (c_t, m_t) per agent slot.
+# An unseen agent's slot carries zeros with m = 0 (what the env reports). The paper feeds the model's
+# own previous prediction c̃ instead; we do not, because replayed windows would then depend on the
+# model that was current when they were collected, and the mask already tells the LSTM "missing".
+
+N_ACTIONS = len(envs.GAZE_STEPS_DEG)
+
+
+def split_obs(x, n_slots):
+    """x (..., D) -> c (..., n_slots, 2), m (..., n_slots), rest (..., D - 3 n_slots) = (x_aux, x_ego)."""
+    c = x[..., :2 * n_slots].unflatten(-1, (n_slots, 2))
+    return c, x[..., 2 * n_slots:3 * n_slots], x[..., 3 * n_slots:]
+
+
+class ComponentWorldModel(nn.Module):
+    """The world model ω_θ = {ω_θk}: one component network per group I_k (Section 5), each a
+    2-layer LSTM over the input window followed by a 2-layer MLP that also sees the future actions.
+    All K components run in one batched pass (their weights are stacked along a leading K axis and
+    multiplied with torch.bmm), so K small networks cost about as much as one.
+
+    groups: K lists of slot indices (I_k), each padded to S = max |I_k| slots with a validity mask.
+    forward(x, a): x (B, τ_in + τ_out, D) observation windows, a (B, τ_in + τ_out - 1) actions
+      (a[:, j] leads from x[:, j] to x[:, j + 1]). Returns positions (K, B, τ_out, S, 2), in the
+      observation's units times `pos_scale`, and mask logits (K, B, τ_out, S) for x[:, τ_in:].
+    """
+
+    def __init__(self, groups, n_slots, obs_dim, tau_in, tau_out, hidden=64, pos_scale=envs.ROOM_HALF):
+        super().__init__()
+        K, S = len(groups), max(len(g) for g in groups)
+        idx = torch.tensor([g + [g[0]] * (S - len(g)) for g in groups])  # (K, S) padded with a real slot
+        self.register_buffer("slot_idx", idx)
+        self.register_buffer("slot_valid", torch.tensor([[j < len(g) for j in range(S)] for g in groups]).float())
+        self.n_slots, self.tau_in, self.tau_out, self.pos_scale = n_slots, tau_in, tau_out, pos_scale
+        rest = obs_dim - 3 * n_slots
+        n_in, H = 3 * S + rest + N_ACTIONS, hidden
+
+        def stacked(*shape, fan_in):  # K independent weight tensors, PyTorch's default uniform init
+            return nn.Parameter(torch.empty(K, *shape).uniform_(-1 / math.sqrt(fan_in), 1 / math.sqrt(fan_in)))
+
+        self.w_ih = nn.ParameterList([stacked(n_in, 4 * H, fan_in=H), stacked(H, 4 * H, fan_in=H)])
+        self.w_hh = nn.ParameterList([stacked(H, 4 * H, fan_in=H), stacked(H, 4 * H, fan_in=H)])
+        self.b = nn.ParameterList([stacked(1, 4 * H, fan_in=H), stacked(1, 4 * H, fan_in=H)])
+        n_mlp = H + (tau_out - 1) * N_ACTIONS
+        self.w1, self.b1 = stacked(n_mlp, H, fan_in=n_mlp), stacked(1, H, fan_in=n_mlp)
+        self.w2, self.b2 = stacked(H, tau_out * S * 3, fan_in=H), stacked(1, tau_out * S * 3, fan_in=H)
+
+    def component_inputs(self, x, a):
+        """Per-component LSTM inputs (K, B, τ_in, n_in) and future one-hot actions (B, (τ_out-1)·9)."""
+        c, m, rest = split_obs(x[:, :self.tau_in], self.n_slots)  # (B, τ_in, N, 2), (B, τ_in, N), (B, τ_in, R)
+        onehot = F.one_hot(a, N_ACTIONS).float()  # (B, τ_in + τ_out - 1, 9)
+        K, S = self.slot_idx.shape
+        ck = c[:, :, self.slot_idx].permute(2, 0, 1, 3, 4).flatten(3)  # (K, B, τ_in, 2S)
+        mk = m[:, :, self.slot_idx].permute(2, 0, 1, 3)  # (K, B, τ_in, S)
+        shared = torch.cat([rest, onehot[:, :self.tau_in]], -1).expand(K, -1, -1, -1)  # (K, B, τ_in, R + 9)
+        return torch.cat([ck, mk, shared], -1), onehot[:, self.tau_in:].flatten(1)
+
+    def forward(self, x, a):
+        inp, future = self.component_inputs(x, a)  # (K, B, τ_in, n_in), (B, (τ_out-1)·9)
+        K, B, T, _ = inp.shape
+        S = self.slot_idx.shape[1]
+        seq = inp
+        for layer in range(2):  # 2-layer LSTM, the input projection of all steps in one bmm
+            gx = torch.bmm(seq.flatten(1, 2), self.w_ih[layer]).unflatten(1, (B, T)) + self.b[layer][:, :, None]
+            h = c = gx.new_zeros(K, B, self.w_hh[layer].shape[1])  # (K, B, H)
+            outs = []
+            for t in range(T):
+                i, f, g, o = (gx[:, :, t] + torch.bmm(h, self.w_hh[layer])).chunk(4, -1)
+                c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+                h = torch.sigmoid(o) * torch.tanh(c)
+                outs.append(h)
+            seq = torch.stack(outs, 2)  # (K, B, T, H)
+        z = torch.cat([h, future.expand(K, -1, -1)], -1)  # (K, B, H + (τ_out-1)·9)
+        z = torch.relu(torch.baddbmm(self.b1, z, self.w1))
+        y = torch.baddbmm(self.b2, z, self.w2).unflatten(-1, (self.tau_out, -1, 3))  # (K, B, τ_out, S, 3)
+        # Positions are predicted as a displacement from the last input frame's (masked) position: our
+        # choice (Appendix E is missing); it lets the LSTM spend its capacity on motion, not on copying.
+        last = inp[:, :, -1, :2 * S].unflatten(-1, (S, 2))[:, :, None]  # (K, B, 1, S, 2)
+        return (last + y[..., :2]) * self.pos_scale, y[..., 2]
+
+    def targets(self, x):
+        """Ground truth for the output window: positions (K, B, τ_out, S, 2) scaled, masks (K, B, τ_out, S)."""
+        c, m, _ = split_obs(x[:, self.tau_in:], self.n_slots)
+        return (c[:, :, self.slot_idx].permute(2, 0, 1, 3, 4) * self.pos_scale,
+                m[:, :, self.slot_idx].permute(2, 0, 1, 3))
+
+    def loss(self, x, a):
+        """Section 5's L per component and window, (K, B): for the output window t' and the agents i of
+        I_k, Σ_t' Σ_i m_t',i ||ĉ_t',i - c_t',i||² + L_ce(m̂_t',i, m_t',i)."""
+        pos, logit = self(x, a)
+        c, m = self.targets(x)
+        return world_model_loss(pos, logit, c, m, self.slot_valid)
+
+
+def world_model_loss(pos, logit, c, m, slot_valid):
+    """Section 5: masked squared position error plus mask cross-entropy, summed over the output window
+    and the group's agents. pos, c (K, B, τ_out, S, 2); logit, m (K, B, τ_out, S); slot_valid (K, S)
+    marks real agents (padding contributes nothing). Returns (K, B)."""
+    se = ((pos - c) ** 2).sum(-1) * m  # an unseen agent's position is not scored
+    ce = F.binary_cross_entropy_with_logits(logit, m, reduction="none")
+    return ((se + ce) * slot_valid[:, None, None]).sum((2, 3))
+
+
+# -- curiosity signal: γ-Progress (Eq. 4-6) -----------------------------------------------------------
+
+
+class GammaProgress:
+    """γ-Progress (Eq. 4-6). θ_old is the geometric mixture of all past θ_new (Eq. 4), kept by the EMA
+    update of Eq. 5 after every world-model update; the controller's cost is
+    c = L(θ_new) - L(θ_old) on the latest window (Eq. 6), so its reward is L(θ_old) - L(θ_new).
+
+    reward(x, a): x (B, W, D), a (B, W - 1) windows -> (B,) rewards. update(...): after each θ_new step.
+    """
+
+    trains_controller = True
+
+    def __init__(self, world_model, gamma=0.9995):
+        self.theta_new, self.gamma = world_model, gamma
+        self.theta_old = pickle.loads(pickle.dumps(world_model))  # θ_old starts at θ_new
+        self.theta_old.requires_grad_(False)
+
+    @torch.no_grad()
+    def reward(self, x, a):
+        return (self.theta_old.loss(x, a) - self.theta_new.loss(x, a)).sum(0)  # Eq. 6: -c, summed over k
+
+    @torch.no_grad()
+    def update(self, x, a, wm_loss):
+        for p_old, p_new in zip(self.theta_old.parameters(), self.theta_new.parameters()):
+            p_old.mul_(self.gamma).add_(p_new, alpha=1 - self.gamma)  # Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new
+
+    def state_dict(self):
+        return {"theta_old": self.theta_old.state_dict()}
+
+    def load_state_dict(self, state):
+        self.theta_old.load_state_dict(state["theta_old"])
+
+
+# -- controller (DQN, Section 5) ----------------------------------------------------------------------
+
+
+class QNetwork(nn.Module):
+    """π_φ's Q-values: a 2-layer MLP (512 units) on x_{t-2:t}, the last two observations (B, 2 D) -> (B, 9)."""
+
+    def __init__(self, obs_dim, hidden=512, n_actions=N_ACTIONS):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(2 * obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, n_actions))
+
+    def forward(self, s):
+        return self.net(s)
+
+
+def dqn_update(q, q_target, opt, s, a, r, s_next, discount):
+    """One DQN step (Mnih et al. 2015) with Huber loss; the task is continual, so no terminal flags.
+    s, s_next (B, 2D); a (B,) int64; r (B,). Returns the loss."""
+    with torch.no_grad():
+        y = r + discount * q_target(s_next).max(1).values
+    loss = F.smooth_l1_loss(q(s).gather(1, a[:, None]).squeeze(1), y)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return loss.item()
+
+
+class Replay:
+    """One buffer B shared by the world model and the controller (Algorithm 1): the observation
+    stream obs[0..n], actions act[j] (obs[j] -> obs[j+1]), the reward of act[j] (fixed when it was
+    computed, as in Algorithm 1) and the visible quadrant after each step (for attention)."""
+
+    def __init__(self, steps, obs_dim, window):
+        self.obs = np.zeros((steps + 1, obs_dim), np.float32)
+        self.act = np.zeros(steps, np.int64)
+        self.rew = np.zeros(steps, np.float32)
+        self.seen = np.full(steps + 1, -1, np.int8)  # visible quadrant at obs j (-1: none)
+        self.n, self.window = 0, window  # obs[0..n] are filled
+
+    def grow(self, steps):
+        """Make room for `steps` steps in all (a resumed run may be extended)."""
+        extra = steps - len(self.act)
+        if extra > 0:
+            self.obs = np.concatenate([self.obs, np.zeros((extra, self.obs.shape[1]), np.float32)])
+            self.act, self.rew = np.concatenate([self.act, np.zeros(extra, np.int64)]), np.concatenate([self.rew, np.zeros(extra, np.float32)])
+            self.seen = np.concatenate([self.seen, np.full(extra, -1, np.int8)])
+
+    def add(self, obs, action, seen):
+        self.act[self.n] = action
+        self.n += 1
+        self.obs[self.n], self.seen[self.n] = obs, seen
+
+    def windows(self, ends):
+        """Windows ending at obs `ends` (B,): x (B, W, D), a (B, W - 1)."""
+        t = ends[:, None] + np.arange(1 - self.window, 1)
+        return self.obs[t], self.act[t[:, :-1]]
+
+    def transitions(self, ends):
+        """DQN transitions j = end - 1: s = x_{j-1:j+1}, a_j, r_j, s' = x_{j:j+2} (flattened pairs)."""
+        j = ends - 1
+        s = np.concatenate([self.obs[j - 1], self.obs[j]], 1)
+        s_next = np.concatenate([self.obs[j], self.obs[j + 1]], 1)
+        return s, self.act[j], self.rew[j], s_next
+
+
+# -- Algorithm 1 --------------------------------------------------------------------------------------
+
+
+def epsilon(cfg, t):
+    frac = min(t / max(cfg.eps_decay * cfg.steps, 1.0), 1.0)
+    return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+
+
+def run_dir(cfg):
+    name = cfg.name or f"{cfg.world}_{cfg.animate}{'_stoch' if cfg.stochastic else ''}_s{cfg.seed}"
+    return os.path.join(cfg.out, name)
+
+
+def pick_device(name):
+    if name == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: no CUDA device is available")
+    return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
+
+
+def gamma_signal(world_model, cfg):
+    return GammaProgress(world_model, cfg.gamma)
+
+
+def train(cfg, make_signal=gamma_signal, method="gamma"):
+    """AWML (Algorithm 1) with the curiosity signal `make_signal(world_model, cfg)`; writes the run folder
+    and returns the final summary dict. baselines.py calls this with its own signals."""
+    torch.set_num_threads(cfg.threads)
+    device = pick_device(cfg.device)
+    out = run_dir(cfg)
+    os.makedirs(out, exist_ok=True)
+    ckpt_path = os.path.join(out, "checkpoint.pt")
+    env = envs.PlayroomEnv(cfg.world, cfg.animate, cfg.stochastic)
+    W = cfg.tau_in + cfg.tau_out
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    wm = ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, cfg.tau_in, cfg.tau_out, cfg.hidden).to(device)
+    wm_opt = torch.optim.Adam(wm.parameters(), lr=cfg.wm_lr)
+    signal = make_signal(wm, cfg)
+    q, q_target = QNetwork(envs.OBS_DIM, cfg.q_hidden).to(device), QNetwork(envs.OBS_DIM, cfg.q_hidden).to(device)
+    q_target.load_state_dict(q.state_dict())
+    q_opt = torch.optim.Adam(q.parameters(), lr=cfg.q_lr)
+    buf = Replay(cfg.steps, envs.OBS_DIM, W)
+    val = validation_windows(env, cfg)
+    metrics, n_q_updates, rewarded = [], 0, W - 1  # rewards are known for windows ending at obs <= rewarded
+    wm_loss = q_loss = float("nan")
+
+    if cfg.resume and os.path.exists(ckpt_path):
+        ck = torch.load(ckpt_path, weights_only=False)
+        wm.load_state_dict(ck["wm"]), wm_opt.load_state_dict(ck["wm_opt"]), signal.load_state_dict(ck["signal"])
+        q.load_state_dict(ck["q"]), q_target.load_state_dict(ck["q_target"]), q_opt.load_state_dict(ck["q_opt"])
+        buf, env, metrics, n_q_updates, rewarded = ck["buffer"], ck["env"], ck["metrics"], ck["n_q_updates"], ck["rewarded"]
+        buf.grow(cfg.steps)
+        rng.bit_generator.state, _ = ck["rng"], torch.set_rng_state(ck["torch_rng"])
+    else:
+        obs, info = env.reset(seed=cfg.seed)
+        buf.obs[0], buf.seen[0] = obs, info["visible_quadrant"]
+    with open(os.path.join(out, "config.json"), "w") as f:
+        json.dump({**dataclasses.asdict(cfg), "method": method}, f, indent=1)
+
+    def tensor(x):
+        return torch.as_tensor(x, device=device)
+
+    t_start, wall = buf.n, time.perf_counter()
+    bar = tqdm(range(buf.n, cfg.steps), disable=cfg.quiet, initial=buf.n, total=cfg.steps, desc=method,
+               unit="step", dynamic_ncols=True)
+    for t in bar:
+        # Update policy: ε-greedy(Q_φ, ε); sample (x, a) ~ π_φ and place it in the buffer B
+        s = np.concatenate([buf.obs[max(buf.n - 1, 0)], buf.obs[buf.n]])
+        if not signal.trains_controller or rng.random() < epsilon(cfg, t):
+            action = int(rng.integers(N_ACTIONS))
+        else:
+            with torch.no_grad():
+                action = int(q(tensor(s)[None]).argmax())
+        obs, _, _, _, info = env.step(action)
+        buf.add(obs, action, info["visible_quadrant"])
+        if buf.n >= max(cfg.prefill, W + 1) and buf.n % cfg.update_every == 0:
+            # c = L(θ_new) - L(θ_old) for the windows collected since the last round. The models only
+            # change in update rounds, so computing them here in one batch equals computing them per step.
+            ends = np.arange(rewarded + 1, buf.n + 1)
+            x, a = buf.windows(ends)
+            buf.rew[ends - 1] = signal.reward(tensor(x), tensor(a)).cpu().numpy()
+            rewarded = buf.n
+            lo = max(W, buf.n - cfg.buffer + 1) if cfg.buffer else W
+            for _ in range(cfg.updates):  # for j = 1..M
+                b = rng.integers(lo, buf.n + 1, cfg.batch)  # sample batch b_j ~ B (window ends)
+                x, a = map(tensor, buf.windows(b))
+                per_sample = wm.loss(x, a)  # (K, B)
+                loss = per_sample.sum(0).mean()
+                wm_loss = loss.item()
+                if not math.isfinite(wm_loss):
+                    raise FloatingPointError(f"world-model loss is {wm_loss} at step {buf.n}; "
+                                             f"last checkpoint kept in {ckpt_path}")
+                wm_opt.zero_grad(set_to_none=True)
+                loss.backward()
+                wm_opt.step()  # θ_new <- θ_new - η_ω ∇L(θ_new, b_j)
+                signal.update(x, a, per_sample.detach())  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new
+                if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
+                    q_loss = dqn_update(q, q_target, q_opt, *map(tensor, buf.transitions(b)), cfg.q_discount)
+                    n_q_updates += 1
+                    if n_q_updates % cfg.target_every == 0:
+                        q_target.load_state_dict(q.state_dict())
+        if buf.n % cfg.eval_every == 0 or buf.n == cfg.steps:
+            row = evaluate(cfg, env, wm, val, buf, metrics)
+            row.update(step=buf.n, epsilon=epsilon(cfg, t), wm_loss=wm_loss, q_loss=q_loss,
+                       steps_per_s=(buf.n - t_start) / (time.perf_counter() - wall))
+            metrics.append(row)
+            write_metrics(out, metrics)
+            save_checkpoint(ckpt_path, dict(
+                wm=wm.state_dict(), wm_opt=wm_opt.state_dict(), signal=signal.state_dict(), q=q.state_dict(),
+                q_target=q_target.state_dict(), q_opt=q_opt.state_dict(), buffer=buf, env=env, metrics=metrics,
+                n_q_updates=n_q_updates, rewarded=rewarded, rng=rng.bit_generator.state,
+                torch_rng=torch.get_rng_state()))
+            bar.set_postfix(val_animate=f"{row['val_' + cfg.animate]:.3f}", ratio=f"{row['animate_noise_ratio']:.2f}")
+    bar.close()
+    summary = summarize(cfg, metrics, buf, env)
+    plot_run(out, cfg, metrics, buf, env)
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    np.save(os.path.join(out, "seen.npy"), buf.seen[1:buf.n + 1])
+    if cfg.gif:
+        save_policy_gif(os.path.join(out, "policy.gif"), cfg, q, device)
+    return summary
+
+
+def save_checkpoint(path, state):
+    tmp = path + ".tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # atomic: a killed run never leaves half a checkpoint
+
+
+# -- evaluation and plots -------------------------------------------------------------------------------
+
+
+def validation_windows(env, cfg):
+    """Section 6's μ: per behaviour in this world, every window of its validation trajectories
+    (envs.validation_set) and the component k that scores it."""
+    val = {}
+    for beh in dict.fromkeys(env.quadrant_behaviors):
+        v = envs.validation_set(beh, cfg.stochastic, cfg.val_episodes, seed=10_000 + cfg.seed, T=cfg.val_len)
+        W = cfg.tau_in + cfg.tau_out
+        starts = np.arange(v["obs"].shape[1] - W + 1)
+        x = v["obs"][:, starts[:, None] + np.arange(W)].reshape(-1, W, envs.OBS_DIM)
+        a = v["actions"][:, starts[:, None] + np.arange(W - 1)].reshape(-1, W - 1)
+        val[beh] = (torch.as_tensor(x), torch.as_tensor(a), v["quadrant"])
+    return val
+
+
+@torch.no_grad()
+def evaluate(cfg, env, wm, val, buf, metrics):
+    """L_μ(θ_new) per behaviour, attention shares (last interval and total), the animate/noise attention
+    ratio of Figure 4, and the mean curiosity reward per visible quadrant."""
+    device = next(wm.parameters()).device
+    row = {f"val_{beh}": wm.loss(x.to(device), a.to(device))[q].mean().item() for beh, (x, a, q) in val.items()}
+    last = metrics[-1]["step"] if metrics else 0
+    seen_all, seen_last = buf.seen[1:buf.n + 1], buf.seen[last + 1:buf.n + 1]
+    behs = env.quadrant_behaviors
+    for k in range(4):
+        row[f"share_q{k}_{behs[k]}"] = float(np.mean(seen_last == k))
+        row[f"total_share_q{k}"] = float(np.mean(seen_all == k))
+        r = buf.rew[last:buf.n][seen_last == k]
+        row[f"reward_q{k}"] = float(r.mean()) if len(r) else float("nan")
+    noise_q = [k for k in range(4) if behs[k] == "noise"]
+    row["animate_noise_ratio"] = float(np.sum(seen_all == 3) / max(np.isin(seen_all, noise_q).sum(), 1))
+    return row
+
+
+def write_metrics(out, metrics):
+    with open(os.path.join(out, "metrics.csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(metrics[0]))
+        w.writeheader()
+        w.writerows(metrics)
+
+
+def summarize(cfg, metrics, buf, env):
+    """End performance (mean of the last 5 validation losses, Figure 3) and attention totals."""
+    last5 = metrics[-5:]
+    seen = buf.seen[1:buf.n + 1]
+    out = {f"final_val_{b}": float(np.mean([m[f"val_{b}"] for m in last5])) for b in dict.fromkeys(env.quadrant_behaviors)}
+    out.update({f"share_q{k}_{b}": float(np.mean(seen == k)) for k, b in enumerate(env.quadrant_behaviors)})
+    out["animate_noise_ratio"] = metrics[-1]["animate_noise_ratio"]
+    out["steps_per_s"] = metrics[-1]["steps_per_s"]
+    return out
+
+
+def attention_differential(seen, window=500):
+    """Figure 4's time series: 500-step moving average of 'animate (quadrant 3) in view' minus the mean
+    of the same for the other three quadrants. seen (T,) visible quadrant -> (T - window + 1,)."""
+    ind = (seen[:, None] == np.arange(4)).astype(float)  # (T, 4)
+    kernel = np.ones(window) / window
+    avg = np.stack([np.convolve(ind[:, k], kernel, "valid") for k in range(4)], 1)
+    return avg[:, 3] - avg[:, :3].mean(1)
+
+
+def plot_run(out, cfg, metrics, buf, env):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    steps = [m["step"] for m in metrics]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for beh in dict.fromkeys(env.quadrant_behaviors):
+        ax.plot(steps, [m[f"val_{beh}"] for m in metrics], label=beh, lw=2 if beh == cfg.animate else 1)
+    ax.set(yscale="log", xlabel="env step", ylabel="validation loss L_μ(θ_new)", title=f"{cfg.world} world")
+    ax.legend()
+    fig.tight_layout(), fig.savefig(os.path.join(out, "val_loss.png"), dpi=100), plt.close(fig)
+    seen = buf.seen[1:buf.n + 1]
+    if len(seen) >= 500:
+        d = attention_differential(seen)
+        x = np.arange(len(d)) + 500
+        fig, ax = plt.subplots(figsize=(6, 3))
+        ax.plot(x, d, color="k", lw=1)
+        ax.fill_between(x, 0, d, where=d > 0, color="purple", alpha=0.4, label="animate preference")
+        ax.axhline(0, color="gray", lw=0.5)
+        ax.set(xlabel="env step", ylabel="animate - others", title="attention differential (500-step window)")
+        ax.legend(loc="upper right")
+        fig.tight_layout(), fig.savefig(os.path.join(out, "attention.png"), dpi=100), plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5, 3))
+    labels = [f"q{k} {b}" for k, b in enumerate(env.quadrant_behaviors)] + ["none"]
+    ax.bar(labels, [np.mean(seen == k) for k in range(4)] + [np.mean(seen == -1)], color=["C0", "C1", "C2", "C3", "gray"])
+    ax.set(ylabel="share of steps in view", title="cumulative attention")
+    fig.tight_layout(), fig.savefig(os.path.join(out, "attention_bars.png"), dpi=100), plt.close(fig)
+
+
+@torch.no_grad()
+def save_policy_gif(path, cfg, q, device, steps=150):
+    env = envs.PlayroomEnv(cfg.world, cfg.animate, cfg.stochastic, render_mode="rgb_array")
+    prev, _ = env.reset(seed=cfg.seed + 1)
+    obs, frames = prev, [env.render()]
+    for _ in range(steps):
+        action = int(q(torch.as_tensor(np.concatenate([prev, obs]), device=device)[None]).argmax())
+        prev, (obs, *_) = obs, env.step(action)
+        frames.append(env.render())
+    envs.save_gif(frames, path)
+
+
+# -- main -------------------------------------------------------------------------------------------
+
+
+def print_summary(summary, out):
+    print(f"run folder: {out}")
+    for k, v in summary.items():
+        print(f"  {k:28s} {v:.4f}")
+
+
+if __name__ == "__main__":
+    cfg = parse_config(sys.argv[1:])
+    try:
+        summary = train(cfg)
+    except FloatingPointError as e:
+        raise SystemExit(f"stopped: {e}")
+    print_summary(summary, run_dir(cfg))

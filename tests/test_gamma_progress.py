@@ -1,0 +1,213 @@
+"""γ-Progress AWML: EMA (Eq. 5), the world-model loss (Section 5), the reward sign (Eq. 6), learning
+on validation cases, the end-to-end run (outputs, resume, determinism) and bad input."""
+import csv
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+import torch
+
+import envs
+import gamma_progress as gp
+
+
+def tiny_model(env, hidden=32, seed=0):
+    torch.manual_seed(seed)
+    return gp.ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, 4, 2, hidden)
+
+
+def test_ema_update_is_eq5():
+    env = envs.PlayroomEnv()
+    wm = tiny_model(env)
+    sig = gp.GammaProgress(wm, gamma=0.9)
+    with torch.no_grad():
+        for p in wm.parameters():
+            p.add_(torch.randn_like(p))  # θ_new moves away from θ_old
+    old = [p.clone() for p in sig.theta_old.parameters()]
+    sig.update(None, None, None)
+    for p_old, p_before, p_new in zip(sig.theta_old.parameters(), old, wm.parameters()):
+        assert torch.allclose(p_old, 0.9 * p_before + 0.1 * p_new, atol=1e-6)
+
+
+def test_loss_formula_and_masking():
+    K, B, T, S = 2, 3, 2, 2
+    g = torch.Generator().manual_seed(0)
+    pos, c = torch.randn(K, B, T, S, 2, generator=g), torch.randn(K, B, T, S, 2, generator=g)
+    logit = torch.randn(K, B, T, S, generator=g)
+    m = (torch.rand(K, B, T, S, generator=g) > 0.5).float()
+    valid = torch.tensor([[1.0, 1.0], [1.0, 0.0]])  # component 1 has one real agent
+    loss = gp.world_model_loss(pos, logit, c, m, valid)
+    expected = torch.zeros(K, B)
+    for k in range(K):
+        for b in range(B):
+            for t in range(T):
+                for i in range(S):
+                    if valid[k, i]:
+                        p = torch.sigmoid(logit[k, b, t, i])
+                        ce = -(m[k, b, t, i] * torch.log(p) + (1 - m[k, b, t, i]) * torch.log(1 - p))
+                        expected[k, b] += m[k, b, t, i] * ((pos[k, b, t, i] - c[k, b, t, i]) ** 2).sum() + ce
+    assert torch.allclose(loss, expected, atol=1e-5)
+    # a masked-out position contributes nothing, however wrong it is
+    pos2 = pos.clone()
+    pos2[m == 0] += 100.0
+    assert torch.allclose(gp.world_model_loss(pos2, logit, c, m, valid), loss)
+    pos3 = pos.clone()
+    pos3[1, :, :, 1] += 100.0  # the padded slot of component 1
+    assert torch.allclose(gp.world_model_loss(pos3, logit, c, m, valid), loss)
+
+
+def test_components_are_independent():
+    """Changing the observation of one group's slots changes only that component's output."""
+    env = envs.PlayroomEnv("mixture", "chasing")
+    wm = tiny_model(env)
+    x = torch.rand(4, 6, envs.OBS_DIM)
+    a = torch.randint(0, 9, (4, 5))
+    pos, logit = wm(x, a)
+    x2 = x.clone()
+    x2[:, :4, 2 * 6:2 * 8] += 1.0  # positions of slots 6 and 7 (quadrant 3) in the input window
+    pos2, logit2 = wm(x2, a)
+    assert torch.allclose(pos[:3], pos2[:3]) and torch.allclose(logit[:3], logit2[:3])
+    assert not torch.allclose(pos[3], pos2[3])
+
+
+def windows_of(behavior, n=8, seed=0):
+    v = envs.validation_set(behavior, n=n, seed=seed, T=40)
+    starts = np.arange(40 + 1 - 6 + 1)
+    x = v["obs"][:, starts[:, None] + np.arange(6)].reshape(-1, 6, envs.OBS_DIM)
+    a = v["actions"][:, starts[:, None] + np.arange(5)].reshape(-1, 5)
+    return torch.as_tensor(x), torch.as_tensor(a), v["quadrant"]
+
+
+def test_reward_positive_on_a_window_being_learned():
+    env = envs.PlayroomEnv("mixture", "chasing")
+    wm = tiny_model(env)
+    sig = gp.GammaProgress(wm, gamma=0.9995)
+    opt = torch.optim.Adam(wm.parameters(), lr=1e-3)
+    x, a, _ = windows_of("periodic")
+    for _ in range(50):
+        loss = wm.loss(x, a).sum(0).mean()
+        opt.zero_grad(), loss.backward(), opt.step()
+        sig.update(x, a, None)  # θ_old lags: it keeps 0.9995^50 ~ 98% of the initial weights
+    r = sig.reward(x, a)
+    assert r.shape == (len(x),) and r.mean() > 0 and (r > 0).float().mean() > 0.9
+
+
+def test_world_model_fits_static_and_periodic_not_noise():
+    env = envs.PlayroomEnv("mixture", "chasing")
+    wm = tiny_model(env, hidden=64)
+    opt = torch.optim.Adam(wm.parameters(), lr=1e-3)
+    data = {b: windows_of(b) for b in ("static", "periodic", "noise")}
+    held_out = {b: windows_of(b, seed=1) for b in data}
+
+    def val():
+        with torch.no_grad():
+            return {b: wm.loss(x, a)[q].mean().item() for b, (x, a, q) in held_out.items()}
+
+    before = val()
+    x = torch.cat([d[0] for d in data.values()])
+    a = torch.cat([d[1] for d in data.values()])
+    g = torch.Generator().manual_seed(0)
+    for _ in range(400):
+        idx = torch.randint(len(x), (64,), generator=g)
+        loss = wm.loss(x[idx], a[idx]).sum(0).mean()
+        opt.zero_grad(), loss.backward(), opt.step()
+    after = val()
+    for b in ("static", "periodic"):
+        assert after[b] < before[b] / 10, (b, before[b], after[b])
+    assert after["noise"] > 3 * max(after["static"], after["periodic"])
+
+
+def small_cfg(tmp_path, **kw):
+    base = dict(steps=600, prefill=200, eval_every=200, val_episodes=2, val_len=10, hidden=16, q_hidden=32,
+                batch=16, out=str(tmp_path), name="run", quiet=True)
+    return dataclasses.replace(gp.Config(), **{**base, **kw})
+
+
+def read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_end_to_end_outputs_resume_and_determinism(tmp_path):
+    cfg = small_cfg(tmp_path, gif=True)
+    summary = gp.train(cfg)
+    out = tmp_path / "run"
+    for f in ("config.json", "metrics.csv", "checkpoint.pt", "val_loss.png", "attention.png", "attention_bars.png",
+              "summary.json", "seen.npy", "policy.gif"):
+        assert (out / f).exists(), f
+    rows = read_csv(out / "metrics.csv")
+    assert [int(r["step"]) for r in rows] == [200, 400, 600]
+    assert "final_val_chasing" in summary and summary["animate_noise_ratio"] >= 0
+    # same seed -> same metrics (other than the wall-clock speed)
+    gp.train(dataclasses.replace(cfg, name="again", gif=False))
+    again = read_csv(tmp_path / "again" / "metrics.csv")
+    drop = lambda rs: [{k: v for k, v in r.items() if k != "steps_per_s"} for r in rs]  # noqa: E731
+    assert drop(rows) == drop(again)
+    # resume: extend the finished 600-step run to 1000 steps; the step count continues
+    gp.train(dataclasses.replace(cfg, steps=1000, resume=True, gif=False))
+    resumed = read_csv(out / "metrics.csv")
+    assert [int(r["step"]) for r in resumed] == [200, 400, 600, 800, 1000]
+    assert drop(resumed[:3]) == drop(rows)
+
+
+class KilledAt(gp.GammaProgress):
+    """A signal that 'kills' the run (KeyboardInterrupt) at its n-th update."""
+
+    def __init__(self, wm, gamma, n):
+        super().__init__(wm, gamma)
+        self.n, self.calls = n, 0
+
+    def update(self, x, a, wm_loss):
+        super().update(x, a, wm_loss)
+        self.calls += 1
+        if self.calls == self.n:
+            raise KeyboardInterrupt
+
+
+def test_resume_after_a_kill_matches_an_uninterrupted_run(tmp_path):
+    full = gp.train(small_cfg(tmp_path, name="full", steps=800))
+    with pytest.raises(KeyboardInterrupt):  # killed at step ~498, after the checkpoint at 400
+        gp.train(small_cfg(tmp_path, name="cut", steps=800), make_signal=lambda wm, c: KilledAt(wm, c.gamma, 150))
+    cut = gp.train(small_cfg(tmp_path, name="cut", steps=800, resume=True))
+    a, b = read_csv(tmp_path / "full" / "metrics.csv"), read_csv(tmp_path / "cut" / "metrics.csv")
+    assert [int(r["step"]) for r in b] == [200, 400, 600, 800]
+    assert [r["val_chasing"] for r in a] == [r["val_chasing"] for r in b]
+    assert full["share_q3_chasing"] == cut["share_q3_chasing"]
+
+
+def test_nan_loss_stops_with_step_and_keeps_checkpoint(tmp_path):
+    class Poison(gp.GammaProgress):
+        def update(self, x, a, wm_loss):
+            super().update(x, a, wm_loss)
+            self.calls = getattr(self, "calls", 0) + 1
+            if self.calls == 150:  # after the checkpoint at step 400 (updates every 2nd step from 200)
+                with torch.no_grad():
+                    next(self.theta_new.parameters()).fill_(float("nan"))
+
+    cfg = small_cfg(tmp_path)
+    with pytest.raises(FloatingPointError, match=r"at step \d+"):
+        gp.train(cfg, make_signal=lambda wm, c: Poison(wm, c.gamma))
+    ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    assert ck["buffer"].n == 400 and all(torch.isfinite(v).all() for v in ck["wm"].values())
+
+
+@pytest.mark.parametrize("argv", [["--steps", "0"], ["--gamma", "1.5"], ["--world", "ocean"], ["--animate", "x"],
+                                  ["--steps", "ten"], ["--val-len", "3"], ["--device", "tpu"]])
+def test_bad_cli_values_are_argparse_errors(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        gp.parse_config(argv)
+    assert e.value.code == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_preset_paper_and_explicit_flags():
+    cfg = gp.parse_config(["--preset", "paper", "--steps", "123"])
+    assert cfg.steps == 123 and cfg.eval_every == gp.PRESETS["paper"]["eval_every"]
+    assert gp.parse_config([]).steps == 20_000
+
+
+def test_attention_differential():
+    seen = np.array([3] * 500 + [0] * 500)
+    d = gp.attention_differential(seen, window=500)
+    assert d[0] == pytest.approx(1.0) and d[-1] == pytest.approx(-1 / 3)
