@@ -794,6 +794,12 @@ def save_gif(frames, path, fps=10):
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
 
 
+def save_png(frame, path):
+    from PIL import Image
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    Image.fromarray(frame).save(path)
+
+
 def playroom_main(argv=None):
     p = argparse.ArgumentParser(prog="python envs.py playroom",
                                 description="Random gaze in the Playroom: steps/s per observation mode and a GIF.")
@@ -804,6 +810,7 @@ def playroom_main(argv=None):
     p.add_argument("--gif-steps", type=int, default=120, help="frames in the GIF (0: no GIF)")
     p.add_argument("--seed", type=int, default=0, help="seed for the env and the random actions")
     p.add_argument("--out", default="runs/envs/playroom", help="output folder for the GIF")
+    p.add_argument("--frame", default="", help="also save the GIF frame with the most agents in view as this PNG")
     args = p.parse_args(argv)
     if args.steps < 1:
         p.error("--steps must be >= 1")
@@ -820,13 +827,16 @@ def playroom_main(argv=None):
         env = PlayroomEnv(args.world, args.animate, args.stochastic, render_mode="rgb_array")
         env.reset(seed=args.seed)
         rng = np.random.default_rng(args.seed)
-        frames = [env.render()]
+        frames, n_seen = [env.render()], [0]
         for _ in range(args.gif_steps):
-            env.step(int(rng.integers(9)))
+            n_seen.append(env.step(int(rng.integers(9)))[4]["visible"].sum())
             frames.append(env.render())
         path = os.path.join(args.out, f"random_{args.world}_{args.animate}.gif")
         save_gif(frames, path)
         print(f"wrote {path}")
+        if args.frame:
+            save_png(frames[int(np.argmax(n_seen))], args.frame)
+            print(f"wrote {args.frame}")
 
 
 # =====================================================================================
@@ -1992,6 +2002,7 @@ def voxelmine_main(argv=None):
     p.add_argument("--gif-steps", type=int, default=300, help="frames of the scripted-miner GIF (0: none)")
     p.add_argument("--out", default="runs/envs/voxelmine", help="output folder for the GIF")
     p.add_argument("--bench", action="store_true", help="only print the speed figures")
+    p.add_argument("--frame", default="", help="also save the GIF's last frame as this PNG (the README's image)")
     args = p.parse_args(argv)
     if args.episodes < 1 or args.max_steps < 1 or args.size < 16:
         p.error("need --episodes >= 1, --max-steps >= 1, --size >= 16")
@@ -2031,6 +2042,9 @@ def voxelmine_main(argv=None):
         path = os.path.join(args.out, "scripted_miner.gif")
         save_gif(frames, path)
         print(f"wrote {path} ({len(frames)} frames)")
+        if args.frame:
+            save_png(frames[-1], args.frame)
+            print(f"wrote {args.frame}")
     return results
 
 

@@ -140,6 +140,7 @@ class ComponentWorldModel(nn.Module):
 
     def __init__(self, groups, n_slots, obs_dim, tau_in, tau_out, hidden=64, pos_scale=envs.ROOM_HALF):
         super().__init__()
+        self.init_args = (groups, n_slots, obs_dim, tau_in, tau_out, hidden, pos_scale)  # to build a fresh copy
         K, S = len(groups), max(len(g) for g in groups)
         idx = torch.tensor([g + [g[0]] * (S - len(g)) for g in groups])  # (K, S) padded with a real slot
         self.register_buffer("slot_idx", idx)
@@ -405,6 +406,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 if not math.isfinite(wm_loss):
                     raise FloatingPointError(f"world-model loss is {wm_loss} at step {buf.n}; "
                                              f"last checkpoint kept in {ckpt_path}")
+                if hasattr(signal, "before_update"):  # δ-Progress snapshots θ_{k-1}
+                    signal.before_update()
                 wm_opt.zero_grad(set_to_none=True)
                 loss.backward()
                 wm_opt.step()  # θ_new <- θ_new - η_ω ∇L(θ_new, b_j)

@@ -1,0 +1,454 @@
+"""Curiosity baselines of the AWML paper (Kim et al., ICML 2020), and the comparison sweep.
+
+Read with ../shared/papers/000_e8d981ff6e8a77af.txt, Section 6, Tables 1-2, Figures 3-4 (the baselines'
+formulas are the paper's Appendix C, which is missing: each class names its original source).
+Every method runs gamma_progress.train (Algorithm 1) with the same world model and only swaps the
+curiosity signal, so validation losses are comparable.
+
+Run: python baselines.py --method rnd                       (one run, same flags as gamma_progress.py)
+     python baselines.py compare --quick --workers 2        (methods x worlds x behaviours x seeds)
+"""
+import argparse
+import csv
+import dataclasses
+import json
+import os
+import sys
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+import envs
+import gamma_progress as gp
+from gamma_progress import arg
+
+# -- config ------------------------------------------------------------------------------------------
+
+METHODS = ("gamma", "delta", "rnd", "disagreement", "adversarial", "random")
+
+
+@dataclass
+class Config(gp.Config):
+    method: str = arg("rnd", "curiosity signal", choices=METHODS)
+    delta: int = arg(1, "δ-Progress: θ_old is the world model δ updates ago (Eq. 3; the paper uses 1..3)")
+    ensemble: int = arg(3, "Disagreement: N world models (the paper's best, N = 3)")
+    rnd_dim: int = arg(64, "RND: output width of the random target network")
+    out: str = arg("runs/baselines", "parent folder of the run folder")
+
+
+# -- curiosity signals ---------------------------------------------------------------------------------
+# Each: reward(x, a) -> (B,) for windows x (B, W, D), a (B, W - 1); update(x, a, wm_loss) after every
+# world-model update on the batch b_j; trains_controller; state_dict / load_state_dict for checkpoints.
+
+
+class DeltaProgress(gp.GammaProgress):
+    """δ-Progress (Eq. 3; Achiam & Sastry 2017, Graves et al. 2017): θ_new = θ_k, θ_old = θ_{k-δ}, the
+    world model δ updates ago; reward L(θ_old) - L(θ_new). Keeps exactly δ snapshots θ_{k-δ}..θ_{k-1}
+    (memory O(δ), the limitation Section 4 names)."""
+
+    def __init__(self, world_model, delta=1):
+        super().__init__(world_model, gamma=0.0)
+        self.delta = delta
+        self.snapshots = deque(maxlen=delta)  # state dicts, oldest first
+
+    def before_update(self):
+        self.snapshots.append({k: v.clone() for k, v in self.theta_new.state_dict().items()})  # θ_{k-1}
+
+    @torch.no_grad()
+    def update(self, x, a, wm_loss):
+        self.theta_old.load_state_dict(self.snapshots[0])  # θ_{k-δ} (θ_0 until δ updates have happened)
+
+    def state_dict(self):
+        return {"theta_old": self.theta_old.state_dict(), "snapshots": list(self.snapshots)}
+
+    def load_state_dict(self, state):
+        self.theta_old.load_state_dict(state["theta_old"])
+        self.snapshots = deque(state["snapshots"], maxlen=self.delta)
+
+
+class Adversarial:
+    """Adversarial curiosity (Eq. 8; Stadie et al. 2015, Pathak et al. 2017): reward = the current
+    world-model loss L(θ_new) on the latest window."""
+
+    trains_controller = True
+
+    def __init__(self, world_model):
+        self.theta_new = world_model
+
+    @torch.no_grad()
+    def reward(self, x, a):
+        return self.theta_new.loss(x, a).sum(0)
+
+    def update(self, x, a, wm_loss):
+        pass
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+
+class RandomGaze(Adversarial):
+    """Random: uniform actions among the 9 rotations; the controller is never trained (the loop skips
+    its updates); the reward is 0 (nothing reads it)."""
+
+    trains_controller = False
+
+    def reward(self, x, a):
+        return torch.zeros(len(x))
+
+
+class RunningMeanStd:
+    """Running mean and variance (Chan et al. parallel update), as in RND's reference code."""
+
+    def __init__(self, shape=()):
+        self.mean, self.var, self.count = np.zeros(shape), np.ones(shape), 1e-4
+
+    def update(self, x):  # x (N, *shape)
+        m, v, n = x.mean(0), x.var(0), len(x)
+        delta, total = m - self.mean, self.count + n
+        self.mean = self.mean + delta * n / total
+        self.var = (self.var * self.count + v * n + delta ** 2 * self.count * n / total) / total
+        self.count = total
+
+
+class RND:
+    """Random Network Distillation (Burda et al. 2018): a frozen random target f and a trained
+    predictor g on the (running-normalised, clipped to ±5) latest observation; reward ||g(x) - f(x)||²
+    divided by the running std of the discounted intrinsic return."""
+
+    trains_controller = True
+
+    def __init__(self, obs_dim, out_dim=64, lr=1e-4, discount=0.99, seed=0):
+        g = torch.Generator().manual_seed(seed + 1)
+        mlp = lambda: nn.Sequential(nn.Linear(obs_dim, 128), nn.ReLU(), nn.Linear(128, out_dim))  # noqa: E731
+        self.target, self.predictor = mlp(), mlp()
+        with torch.no_grad():
+            for p in self.target.parameters():
+                p.copy_(torch.randn(p.shape, generator=g) / np.sqrt(p.shape[-1]))
+        self.target.requires_grad_(False)
+        self.opt = torch.optim.Adam(self.predictor.parameters(), lr=lr)
+        self.obs_rms, self.ret_rms, self.ret, self.discount = RunningMeanStd(obs_dim), RunningMeanStd(), 0.0, discount
+
+    def _norm(self, obs):  # (B, D)
+        mean, std = (torch.as_tensor(v, dtype=obs.dtype) for v in (self.obs_rms.mean, np.sqrt(self.obs_rms.var) + 1e-8))
+        return ((obs - mean) / std).clamp(-5, 5)
+
+    def error(self, obs):
+        """(B,) squared prediction error on observations (B, D)."""
+        z = self._norm(obs)
+        return ((self.predictor(z) - self.target(z)) ** 2).sum(-1)
+
+    @torch.no_grad()
+    def reward(self, x, a):
+        obs = x[:, -1]  # the observation each window ends with
+        self.obs_rms.update(obs.numpy())
+        r = self.error(obs).numpy()
+        for ri in r:  # running discounted intrinsic return, whose std scales the reward
+            self.ret = self.discount * self.ret + ri
+            self.ret_rms.update(np.array([self.ret]))
+        return torch.as_tensor(r / np.sqrt(self.ret_rms.var + 1e-8), dtype=torch.float32)
+
+    def update(self, x, a, wm_loss):
+        loss = self.error(x[:, -1]).mean()
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+
+    def state_dict(self):
+        return {"predictor": self.predictor.state_dict(), "target": self.target.state_dict(), "opt": self.opt.state_dict(),
+                "rms": (self.obs_rms, self.ret_rms, self.ret)}
+
+    def load_state_dict(self, s):
+        self.predictor.load_state_dict(s["predictor"]), self.target.load_state_dict(s["target"])
+        self.opt.load_state_dict(s["opt"])
+        self.obs_rms, self.ret_rms, self.ret = s["rms"]
+
+
+class Disagreement:
+    """Disagreement (Pathak et al. 2019, Eq. 9): N world models trained on bootstrapped resamples of
+    each batch; reward = variance across members of their predictions (positions and mask
+    probabilities), summed over the output window, agents and components."""
+
+    trains_controller = True
+
+    def __init__(self, make_model, n=3, lr=1e-3, seed=0):
+        self.members = [make_model() for _ in range(n)]  # independent initialisations
+        self.opts = [torch.optim.Adam(m.parameters(), lr=lr) for m in self.members]
+        self.gen = torch.Generator().manual_seed(seed + 2)
+
+    @torch.no_grad()
+    def reward(self, x, a):
+        preds = [torch.cat([pos.flatten(2), torch.sigmoid(logit).flatten(2)], -1) for pos, logit in
+                 (m(x, a) for m in self.members)]  # each (K, B, F)
+        return torch.stack(preds).var(0, unbiased=False).sum((0, 2))  # (B,)
+
+    def update(self, x, a, wm_loss):
+        for m, opt in zip(self.members, self.opts):
+            idx = torch.randint(len(x), (len(x),), generator=self.gen)  # bootstrap
+            loss = m.loss(x[idx], a[idx]).sum(0).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+    def state_dict(self):
+        return {"members": [m.state_dict() for m in self.members], "opts": [o.state_dict() for o in self.opts],
+                "gen": self.gen.get_state()}
+
+    def load_state_dict(self, s):
+        for m, o, ms, os_ in zip(self.members, self.opts, s["members"], s["opts"]):
+            m.load_state_dict(ms), o.load_state_dict(os_)
+        self.gen.set_state(s["gen"])
+
+
+def make_signal(world_model, cfg):
+    """The curiosity signal of cfg.method for the world model θ_new."""
+    if cfg.method == "gamma":
+        return gp.GammaProgress(world_model, cfg.gamma)
+    if cfg.method == "delta":
+        return DeltaProgress(world_model, cfg.delta)
+    if cfg.method == "adversarial":
+        return Adversarial(world_model)
+    if cfg.method == "random":
+        return RandomGaze(world_model)
+    if cfg.method == "rnd":
+        return RND(envs.OBS_DIM, cfg.rnd_dim, seed=cfg.seed)
+    return Disagreement(lambda: gp.ComponentWorldModel(*world_model.init_args), cfg.ensemble, cfg.wm_lr, cfg.seed)
+
+
+def run_dir(cfg):
+    """<out>/<method>/<run name>: one folder per method, so methods never overwrite each other."""
+    return gp.run_dir(dataclasses.replace(cfg, out=os.path.join(cfg.out, cfg.method)))
+
+
+def run_one(cfg):
+    """One AWML run with cfg.method's signal; returns its summary."""
+    return gp.train(dataclasses.replace(cfg, out=os.path.join(cfg.out, cfg.method)), make_signal=make_signal,
+                    method=cfg.method)
+
+
+# -- the comparison sweep (Section 6) -----------------------------------------------------------------
+
+SWEEP_PRESETS = {  # --quick: both worlds, 2 animate behaviours, all 6 methods, 3 seeds, reduced steps
+    "quick": dict(methods=METHODS, worlds=("mixture", "noise"), animates=("chasing", "reaching"), variants=("det",),
+                  seeds=3, steps=10_000),
+    "paper": dict(methods=METHODS, worlds=("mixture", "noise"), animates=envs.ANIMATE, variants=("det", "stoch"),
+                  seeds=10, steps=gp.PRESETS["paper"]["steps"]),
+}
+
+
+def sweep_configs(sweep_dir, methods, worlds, animates, variants, seeds, steps, **overrides):
+    """One Config per method x world x animate x variant x seed, each in <sweep_dir>/<method>/<run>."""
+    return [Config(method=m, world=w, animate=an, stochastic=v == "stoch", seed=s, steps=steps, quiet=True,
+                   out=sweep_dir, **overrides)
+            for m in methods for w in worlds for an in animates for v in variants for s in range(seeds)]
+
+
+def _run_quietly(cfg):
+    torch.set_num_threads(cfg.threads)
+    run_one(cfg)
+    return run_dir(cfg)
+
+
+def run_sweep(configs, workers=1, ray_address=None):
+    """Run the configs whose summary.json is missing, in `workers` processes (or on a Ray cluster)."""
+    todo = [c for c in configs if not os.path.exists(os.path.join(run_dir(c), "summary.json"))]
+    print(f"{len(configs) - len(todo)} runs done, {len(todo)} to go")
+    if not todo:
+        return
+    if ray_address is not None:
+        import ray
+        from ray.util.multiprocessing import Pool
+        ray.init(address=ray_address or None, ignore_reinit_error=True)
+        pool = Pool(processes=workers)
+    else:
+        import multiprocessing as mp
+        pool = mp.get_context("spawn").Pool(workers)
+    from tqdm import tqdm
+    with pool:
+        for _ in tqdm(pool.imap_unordered(_run_quietly, todo), total=len(todo), desc="sweep", unit="run"):
+            pass
+
+
+def load_results(configs):
+    """Per run: its identity, summary, validation curve of the animate behaviour and attention log."""
+    results = []
+    for c in configs:
+        d = run_dir(c)
+        with open(os.path.join(d, "summary.json")) as f:
+            summary = json.load(f)
+        with open(os.path.join(d, "metrics.csv")) as f:
+            rows = list(csv.DictReader(f))
+        results.append(dict(method=c.method, world=c.world, behavior=c.animate + ("-stoch" if c.stochastic else ""),
+                            seed=c.seed, final_loss=summary[f"final_val_{c.animate}"], ratio=summary["animate_noise_ratio"],
+                            curve=([int(r["step"]) for r in rows], [float(r[f"val_{c.animate}"]) for r in rows]),
+                            seen=np.load(os.path.join(d, "seen.npy"))))
+    return results
+
+
+def _group(results, **match):
+    return [r for r in results if all(r[k] == v for k, v in match.items())]
+
+
+def table1(results):
+    """Table 1: mean ratio of end performance (1 / final animate validation loss) over Random's, with
+    its standard error, per world and method. Per run: mean over Random's seeds of L_random divided by
+    the run's L; mean and s.e. over all runs (behaviours x seeds) of the method in that world."""
+    out = {}
+    for world in dict.fromkeys(r["world"] for r in results):
+        for method in dict.fromkeys(r["method"] for r in results):
+            ratios = []
+            for beh in dict.fromkeys(r["behavior"] for r in _group(results, world=world)):
+                base = np.mean([r["final_loss"] for r in _group(results, world=world, behavior=beh, method="random")])
+                ratios += [base / r["final_loss"] for r in _group(results, world=world, behavior=beh, method=method)]
+            if ratios:
+                se = np.std(ratios, ddof=1) / np.sqrt(len(ratios)) if len(ratios) > 1 else float("nan")
+                out[(world, method)] = (float(np.mean(ratios)), float(se))
+    return out
+
+
+def table2(results):
+    """Table 2: per method, the fraction of behaviours with attentional indifference (Mixture world: the
+    mean animate/noise attention ratio within 2 std of Random's) and with white-noise fixation (Noise
+    world: more than 2 std below Random's); std over Random's seeds."""
+    out = {}
+    for method in dict.fromkeys(r["method"] for r in results):
+        fails = {}
+        for world, kind in (("mixture", "indifference"), ("noise", "fixation")):
+            hits, n = 0, 0
+            for beh in dict.fromkeys(r["behavior"] for r in _group(results, world=world)):
+                base = [r["ratio"] for r in _group(results, world=world, behavior=beh, method="random")]
+                mine = [r["ratio"] for r in _group(results, world=world, behavior=beh, method=method)]
+                if not base or not mine:
+                    continue
+                mu, sd, m = np.mean(base), np.std(base), np.mean(mine)
+                hits += (abs(m - mu) <= 2 * sd) if kind == "indifference" else (m < mu - 2 * sd)
+                n += 1
+            fails[kind] = (int(hits), n)
+        out[method] = fails
+    return out
+
+
+PAPER_TABLE1 = {"gamma": (7.83, 13.79), "delta": (2.2, 2.46), "rnd": (1.25, 0.85), "disagreement": (0.62, 0.76),
+                "adversarial": (0.62, 0.59), "random": (1.0, 1.0)}
+PAPER_TABLE2 = {"gamma": ("0/8", "0/8"), "delta": ("7/8", "0/8"), "rnd": ("2/8", "4/8"), "disagreement": ("0/8", "7/8"),
+                "adversarial": ("0/8", "8/8"), "random": ("-", "-")}
+
+
+def tables_markdown(results):
+    t1, t2 = table1(results), table2(results)
+    methods = list(dict.fromkeys(r["method"] for r in results))
+    lines = ["Table 1: end performance over Random (mean, s.e.); paper in brackets", "",
+             "| method | Mixture | Noise |", "|---|---|---|"]
+    for m in methods:
+        cells = [f"{t1[(w, m)][0]:.2f} ({t1[(w, m)][1]:.2f}) [{p}]" if (w, m) in t1 else "-"
+                 for w, p in zip(("mixture", "noise"), PAPER_TABLE1.get(m, ("?", "?")))]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += ["", "Table 2: failure modes, behaviours failed / tested; paper (of 8) in brackets", "",
+              "| method | indifference (Mixture) | white-noise fixation (Noise) |", "|---|---|---|"]
+    for m in methods:
+        (hi, ni), (hf, nf) = t2[m]["indifference"], t2[m]["fixation"]
+        pi, pf = PAPER_TABLE2.get(m, ("?", "?"))
+        lines.append(f"| {m} | {hi}/{ni} [{pi}] | {hf}/{nf} [{pf}] |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_sweep(results, sweep_dir):
+    """Figure 3 (end performance bars, validation-loss curves) and Figure 4 (total animate attention
+    bars, attention differential), one row per world."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    methods = list(dict.fromkeys(r["method"] for r in results))
+    worlds = list(dict.fromkeys(r["world"] for r in results))
+    behs = list(dict.fromkeys(r["behavior"] for r in results))
+    width = 0.8 / len(methods)
+    for fig_name, bar_key, bar_label in (("figure3", "final_loss", "end performance (1 / final val loss)"),
+                                          ("figure4", "ratio", "total animate attention (animate / noise steps)")):
+        fig, axes = plt.subplots(len(worlds), 2, figsize=(11, 3.2 * len(worlds)), squeeze=False)
+        for row, world in enumerate(worlds):
+            ax = axes[row, 0]
+            for i, m in enumerate(methods):
+                vals = [[1 / r[bar_key] if bar_key == "final_loss" else r[bar_key]
+                         for r in _group(results, world=world, behavior=b, method=m)] for b in behs]
+                ax.bar(np.arange(len(behs)) + i * width, [np.mean(v) if v else 0 for v in vals], width,
+                       yerr=[np.std(v) / np.sqrt(len(v)) if len(v) > 1 else 0 for v in vals], label=m)
+            ax.set_xticks(np.arange(len(behs)) + 0.4 - width / 2, behs)
+            ax.set(ylabel=bar_label, title=f"{world} world")
+            ax = axes[row, 1]
+            for m in methods:
+                runs = _group(results, world=world, method=m)
+                if fig_name == "figure3":
+                    steps = runs[0]["curve"][0]
+                    ax.plot(steps, np.mean([r["curve"][1] for r in runs], 0), label=m)
+                    ax.set(yscale="log", xlabel="env step", ylabel="animate validation loss")
+                else:
+                    n = min(len(r["seen"]) for r in runs)
+                    if n >= 500:
+                        d = np.mean([gp.attention_differential(r["seen"][:n]) for r in runs], 0)
+                        ax.plot(np.arange(len(d)) + 500, d, label=m)
+                    ax.axhline(0, color="gray", lw=0.5)
+                    ax.set(xlabel="env step", ylabel="animate - others (500-step window)")
+            ax.set_title(f"{world} world, mean over behaviours and seeds")
+        for ax in axes[0]:
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(os.path.join(sweep_dir, f"{fig_name}.png"), dpi=100)
+        plt.close(fig)
+
+
+def compare_main(argv):
+    p = argparse.ArgumentParser(prog="python baselines.py compare", description="The AWML comparison sweep: runs, "
+                                "Tables 1-2 (tables.md) and Figures 3-4 (figure3.png, figure4.png) in --out.")
+    p.add_argument("--quick", action="store_true", help="preset: " + json.dumps(SWEEP_PRESETS["quick"]))
+    p.add_argument("--paper", action="store_true", help="preset: 8 behaviours x 2 worlds x 6 methods x 10 seeds")
+    p.add_argument("--methods", nargs="+", choices=METHODS, help="methods (random is needed for the tables)")
+    p.add_argument("--worlds", nargs="+", choices=tuple(envs.WORLDS), help="worlds")
+    p.add_argument("--animates", nargs="+", choices=envs.ANIMATE, help="animate behaviours")
+    p.add_argument("--variants", nargs="+", choices=("det", "stoch"), help="deterministic and/or stochastic")
+    p.add_argument("--seeds", type=int, help="seeds 0..N-1 per cell")
+    p.add_argument("--steps", type=int, help="env steps per run")
+    p.add_argument("--eval-every", type=int, default=1000, help="steps between evaluations in each run")
+    p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run the pool on Ray (a local instance, or the cluster at ADDRESS); needs `pip install ray`")
+    p.add_argument("--out", default="runs/baselines/compare", help="sweep folder")
+    args = p.parse_args(argv)
+    spec = dict(SWEEP_PRESETS["paper" if args.paper else "quick"])
+    if not (args.quick or args.paper) and not all(getattr(args, k) for k in ("methods", "worlds", "animates", "seeds", "steps")):
+        p.error("give --quick, --paper, or all of --methods --worlds --animates --seeds --steps")
+    for k in ("methods", "worlds", "animates", "variants", "seeds", "steps"):
+        if getattr(args, k):
+            spec[k] = getattr(args, k)
+    if "random" not in spec["methods"]:
+        p.error("the tables are ratios to Random: include 'random' in --methods")
+    if spec["seeds"] < 1 or spec["steps"] < 1 or args.workers < 1:
+        p.error("--seeds, --steps and --workers must be >= 1")
+    configs = sweep_configs(args.out, eval_every=min(args.eval_every, spec["steps"]), **spec)
+    run_sweep(configs, args.workers, args.ray)
+    results = load_results(configs)
+    md = tables_markdown(results)
+    with open(os.path.join(args.out, "tables.md"), "w") as f:
+        f.write(md)
+    plot_sweep(results, args.out)
+    print(md)
+    print(f"wrote {args.out}/tables.md, figure3.png, figure4.png")
+
+
+# -- main ----------------------------------------------------------------------------------------------
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["compare"]:
+        compare_main(sys.argv[2:])
+    else:
+        cfg = gp.parse_config(sys.argv[1:], config_cls=Config, description=__doc__)
+        try:
+            summary = run_one(cfg)
+        except FloatingPointError as e:
+            raise SystemExit(f"stopped: {e}")
+        gp.print_summary(summary, run_dir(cfg))

@@ -1,0 +1,141 @@
+"""Curiosity baselines on hand-made cases, the sweep (runs, skipping, files) and Tables 1-2 aggregation."""
+import dataclasses
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+import torch
+
+import baselines as bl
+import envs
+import gamma_progress as gp
+
+
+def model(seed=0, hidden=16):
+    torch.manual_seed(seed)
+    env = envs.PlayroomEnv()
+    return gp.ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, 4, 2, hidden)
+
+
+def batch(n=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(n, 6, envs.OBS_DIM, generator=g), torch.randint(0, 9, (n, 5), generator=g)
+
+
+def test_adversarial_reward_is_the_loss():
+    wm = model()
+    x, a = batch()
+    assert torch.allclose(bl.Adversarial(wm).reward(x, a), wm.loss(x, a).sum(0))
+
+
+def test_disagreement_zero_for_identical_members_positive_otherwise():
+    x, a = batch()
+    same = bl.Disagreement(lambda: model(seed=0), n=3)
+    assert torch.allclose(same.reward(x, a), torch.zeros(len(x)))
+    different = bl.Disagreement(lambda: model(seed=int(torch.randint(100, ()))), n=3)
+    assert (different.reward(x, a) > 0).all()
+
+
+def test_rnd_reward_falls_for_a_state_seen_many_times():
+    rnd = bl.RND(envs.OBS_DIM, seed=0)
+    x, a = batch(n=32)
+    rnd.reward(x, a)  # fits the observation normalisation on these states
+    familiar = x[:1].expand(32, -1, -1)
+    with torch.no_grad():
+        e0 = rnd.error(familiar[:1, -1]).item()
+    for _ in range(200):
+        rnd.update(familiar, a, None)
+    with torch.no_grad():
+        e1, novel = rnd.error(familiar[:1, -1]).item(), rnd.error(x[1:, -1]).mean().item()
+    assert e1 < 0.2 * e0 and novel > 3 * e1
+    r = rnd.reward(x, a)  # normalised by the running std of the discounted intrinsic return
+    assert r.shape == (32,) and (r >= 0).all()
+
+
+def test_delta_progress_uses_the_model_delta_updates_ago():
+    for delta in (1, 3):
+        wm = model()
+        sig = bl.DeltaProgress(wm, delta)
+        opt = torch.optim.SGD(wm.parameters(), lr=0.1)
+        x, a = batch()
+        history = []
+        for k in range(5):
+            history.append({n: v.clone() for n, v in wm.state_dict().items()})  # θ_k before update k+1
+            sig.before_update()
+            loss = wm.loss(x, a).sum(0).mean()
+            opt.zero_grad(), loss.backward(), opt.step()
+            sig.update(x, a, None)
+            assert len(sig.snapshots) == min(k + 1, delta)  # never more than δ snapshots
+            want = history[max(k + 1 - delta, 0)]  # θ_{k+1-δ}
+            for n, v in sig.theta_old.state_dict().items():
+                assert torch.equal(v, want[n]), (delta, k, n)
+        r = sig.reward(x, a)
+        assert torch.allclose(r, (sig.theta_old.loss(x, a) - wm.loss(x, a)).sum(0))
+
+
+def small(tmp_path, **kw):
+    base = dict(steps=400, prefill=200, eval_every=200, val_episodes=2, val_len=10, hidden=16, q_hidden=32,
+                batch=16, out=str(tmp_path), quiet=True)
+    return dataclasses.replace(bl.Config(), **{**base, **kw})
+
+
+def test_random_never_updates_the_controller(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(gp, "dqn_update", lambda *a, **k: calls.append(1) or 0.0)
+    bl.run_one(small(tmp_path, method="random"))
+    assert calls == []
+    bl.run_one(small(tmp_path, method="adversarial"))
+    assert len(calls) > 50
+
+
+def fake(method, world, behavior, seed, final_loss, ratio):
+    return dict(method=method, world=world, behavior=behavior, seed=seed, final_loss=final_loss, ratio=ratio)
+
+
+def test_tables_on_synthetic_results():
+    res = [fake("random", "mixture", "chasing", s, l, r) for s, (l, r) in enumerate([(1.0, 1.0), (3.0, 1.2)])]
+    res += [fake("gamma", "mixture", "chasing", s, l, r) for s, (l, r) in enumerate([(0.5, 3.0), (1.0, 1.1)])]
+    res += [fake("random", "noise", "chasing", s, 2.0, r) for s, r in enumerate([1.0, 1.2])]
+    res += [fake("gamma", "noise", "chasing", s, 4.0, r) for s, r in enumerate([0.5, 0.6])]
+    t1 = bl.table1(res)
+    # Random's mean loss 2.0 -> gamma's per-run ratios 2.0 / 0.5 = 4 and 2.0 / 1.0 = 2: mean 3, s.e. 1
+    assert t1[("mixture", "gamma")] == pytest.approx((3.0, 1.0))
+    assert t1[("mixture", "random")][0] == pytest.approx((2.0 + 2 / 3) / 2)
+    assert t1[("noise", "gamma")] == pytest.approx((0.5, 0.0))
+    t2 = bl.table2(res)
+    # Random's ratio 1.1 +- 0.1 (std): gamma's mean 2.05 is outside 2 std (not indifferent);
+    # in the Noise world gamma's 0.55 is below 1.1 - 0.2 (fixation)
+    assert t2["gamma"] == {"indifference": (0, 1), "fixation": (1, 1)}
+    assert t2["random"] == {"indifference": (1, 1), "fixation": (0, 1)}
+    md = bl.tables_markdown(res)
+    assert "| gamma | 3.00 (1.00) [7.83] | 0.50 (0.00) [13.79] |" in md
+
+
+def test_tiny_sweep_writes_tables_and_skips_done_runs(tmp_path, capsys):
+    argv = ["--methods", "random", "adversarial", "--worlds", "mixture", "--animates", "chasing", "--seeds", "2",
+            "--steps", "300", "--eval-every", "100", "--workers", "2", "--out", str(tmp_path)]
+    bl.compare_main(argv)
+    for f in ("tables.md", "figure3.png", "figure4.png"):
+        assert (tmp_path / f).exists()
+    assert os.path.exists(tmp_path / "adversarial" / "mixture_chasing_s1" / "summary.json")
+    assert "0 runs done, 4 to go" in capsys.readouterr().out
+    bl.compare_main(argv)
+    assert "4 runs done, 0 to go" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is optional (pip install ray)")
+def test_ray_pool_gives_the_same_table(tmp_path):
+    argv = ["--methods", "random", "adversarial", "--worlds", "mixture", "--animates", "chasing", "--seeds", "1",
+            "--steps", "300", "--eval-every", "100", "--workers", "2"]
+    bl.compare_main(argv + ["--out", str(tmp_path / "pool")])
+    bl.compare_main(argv + ["--out", str(tmp_path / "ray"), "--ray"])
+    assert (tmp_path / "pool" / "tables.md").read_text() == (tmp_path / "ray" / "tables.md").read_text()
+
+
+def test_compare_needs_random_and_a_spec():
+    with pytest.raises(SystemExit):
+        bl.compare_main(["--methods", "gamma", "--worlds", "mixture", "--animates", "chasing", "--seeds", "1",
+                         "--steps", "10"])
+    with pytest.raises(SystemExit):
+        bl.compare_main([])
