@@ -120,8 +120,11 @@ class Behavior:
     def free(self, p, margin=0.0):
         """Is p inside the walls and clear of the auxiliary objects? (Fast random movers check this
         before moving: a 0.5 m jump could tunnel through a 0.2 m object in one physics step.)"""
-        return self.area.clip(p) == p and all(
-            math.hypot(p[0] - a[0], p[1] - a[1]) > AGENT_R + AUX_R + margin for a in self.aux)
+        cx, cz = self.area.c
+        if not (abs(p[0] - cx) <= INNER and abs(p[1] - cz) <= INNER):
+            return False
+        r2 = (AGENT_R + AUX_R + margin) ** 2
+        return all((p[0] - ax) ** 2 + (p[1] - az) ** 2 > r2 for ax, az in self.aux)
 
 
 class Static(Behavior):
@@ -170,8 +173,7 @@ class Noise(Behavior):
 
     def targets(self, pos, gazed):
         s = self.rng.uniform(0.05, 0.3) if self.stochastic else 0.15
-        for _ in range(10):  # redraw a step that would leave the area or enter an object
-            dx, dz = s * self.rng.standard_normal(2)
+        for dx, dz in (s * self.rng.standard_normal((8, 2))).tolist():  # first step that stays free
             p = (pos[0][0] + dx, pos[0][1] + dz)
             if self.free(p):
                 return [p]
@@ -408,6 +410,7 @@ class PlayroomEnv(gym.Env):
         self.group_animate = [BEHAVIOR_CLASSES[b].animate for b in self.quadrant_behaviors]
         self.slot_list = np.flatnonzero(self.slot_present).tolist()  # slots that hold a body, in order
         self.slot_quadrant_list = self.slot_quadrant.tolist()
+        self.first_body = np.searchsorted(self.slot_quadrant[self.slot_list], np.arange(5)).tolist()  # per quadrant
         self.default_aux = np.array([[a.c[0] + dx, a.c[1] + dz] for a in self.areas for dx, dz in AUX_LOCAL])
         self.action_space = spaces.Discrete(len(GAZE_STEPS_DEG))
         if obs_mode == "oracle":
@@ -530,10 +533,13 @@ class PlayroomEnv(gym.Env):
         return k if abs(_angle_diff_deg(45.0 + 90.0 * k, g)) <= FOV_DEG / 2 else -1
 
     def visible(self, gaze_deg=None):
-        """(N_SLOTS,) list of 0.0/1.0: present, centre inside the FOV, not behind an occluder."""
+        """(N_SLOTS,) list of 0.0/1.0: present, centre inside the FOV, not behind an occluder.
+        Only the area whose bearing is nearest the gaze can be in view (areas span +-17 deg around
+        bearings 90 deg apart, the FOV +-25 deg), so only its slots are tested."""
         g = self.gaze_deg if gaze_deg is None else gaze_deg
         m = [0.0] * N_SLOTS
-        for s in self.slot_list:
+        k = int(round((g - 45.0) / 90.0)) % 4
+        for s in self.slot_list[self.first_body[k]:self.first_body[k + 1]]:
             x, z = self.pos[s]
             if abs(_angle_diff_deg(math.degrees(math.atan2(z, x)), g)) <= FOV_DEG / 2 and \
                     not any(_segment_hits_polygon(x, z, poly) for poly in self.occluders):
@@ -817,12 +823,13 @@ def playroom_main(argv=None):
     for mode in OBS_MODES:
         env = PlayroomEnv(args.world, args.animate, args.stochastic, obs_mode=mode)
         env.reset(seed=args.seed)
-        actions = np.random.default_rng(args.seed).integers(0, 9, args.steps)
-        t0 = time.perf_counter()
+        actions = np.random.default_rng(args.seed).integers(0, 9, args.steps).tolist()
+        t0, c0 = time.perf_counter(), time.process_time()  # CPU time: robust to other processes
         for a in actions:
-            env.step(int(a))
-        dt = time.perf_counter() - t0
-        print(f"playroom {args.world}/{args.animate} obs_mode={mode:6s}: {args.steps / dt:9.0f} steps/s (one core)")
+            env.step(a)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        print(f"playroom {args.world}/{args.animate} obs_mode={mode:6s}: {args.steps / cpu:9.0f} steps per CPU-second"
+              f" (one core; {args.steps / wall:.0f} steps/s wall-clock)")
     if args.gif_steps > 0:
         env = PlayroomEnv(args.world, args.animate, args.stochastic, render_mode="rgb_array")
         env.reset(seed=args.seed)

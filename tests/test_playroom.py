@@ -48,19 +48,31 @@ def test_layout_and_groups():
     assert np.all(obs[:2 * N_SLOTS].reshape(N_SLOTS, 2)[absent] == 0) and np.all(obs[2 * N_SLOTS:3 * N_SLOTS][absent] == 0)
 
 
+def reference_visible(env, g):
+    """Visibility from the geometry alone, every slot tested: centre in the FOV, not occluded."""
+    m = np.zeros(N_SLOTS, bool)
+    for s in env.slot_list:
+        x, z = env.pos[s]
+        bearing = math.degrees(math.atan2(z, x))
+        m[s] = abs((bearing - g + 180) % 360 - 180) <= envs.FOV_DEG / 2 and not any(
+            envs._segment_hits_polygon(x, z, poly) for poly in env.occluders)
+    return m
+
+
 def test_at_most_one_behaviour_in_view():
     """Sweep every gaze angle (0.5 deg) over random agent placements anywhere in the play areas."""
     rng = np.random.default_rng(0)
     for animate in ANIMATE:
         env = PlayroomEnv("mixture", animate)
         env.reset(seed=1)
-        for _ in range(60):
+        for _ in range(40):
             for s in env.slot_list:
                 c = env.areas[env.slot_quadrant[s]].c
                 env.pos[s] = [c[0] + rng.uniform(-envs.INNER, envs.INNER), c[1] + rng.uniform(-envs.INNER, envs.INNER)]
             for g in np.arange(0.0, 360.0, 0.5):
-                m = np.array(env.visible(g), bool)
-                assert len(set(env.slot_quadrant[m])) <= 1, (animate, g, env.pos)
+                ref = reference_visible(env, g)
+                assert len(set(env.slot_quadrant[ref])) <= 1, (animate, g, env.pos)
+                assert np.array_equal(np.array(env.visible(g), bool), ref)  # the env's shortcut loses nothing
 
 
 def test_static_never_moves():
