@@ -376,7 +376,7 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
     def tensor(x):
         return torch.as_tensor(x, device=device)
 
-    t_start, wall = buf.n, time.perf_counter()
+    t_start, wall, cpu = buf.n, time.perf_counter(), time.process_time()
     bar = tqdm(range(buf.n, cfg.steps), disable=cfg.quiet, initial=buf.n, total=cfg.steps, desc=method,
                unit="step", dynamic_ncols=True)
     for t in bar:
@@ -420,7 +420,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
         if buf.n % cfg.eval_every == 0 or buf.n == cfg.steps:
             row = evaluate(cfg, env, wm, val, buf, metrics)
             row.update(step=buf.n, epsilon=epsilon(cfg, t), wm_loss=wm_loss, q_loss=q_loss,
-                       steps_per_s=(buf.n - t_start) / (time.perf_counter() - wall))
+                       steps_per_s=(buf.n - t_start) / (time.perf_counter() - wall),
+                       steps_per_cpu_s=(buf.n - t_start) / (time.process_time() - cpu))  # robust to other jobs
             metrics.append(row)
             write_metrics(out, metrics)
             save_checkpoint(ckpt_path, dict(
@@ -496,7 +497,7 @@ def summarize(cfg, metrics, buf, env):
     out = {f"final_val_{b}": float(np.mean([m[f"val_{b}"] for m in last5])) for b in dict.fromkeys(env.quadrant_behaviors)}
     out.update({f"share_q{k}_{b}": float(np.mean(seen == k)) for k, b in enumerate(env.quadrant_behaviors)})
     out["animate_noise_ratio"] = metrics[-1]["animate_noise_ratio"]
-    out["steps_per_s"] = metrics[-1]["steps_per_s"]
+    out["steps_per_s"], out["steps_per_cpu_s"] = metrics[-1]["steps_per_s"], metrics[-1]["steps_per_cpu_s"]
     return out
 
 

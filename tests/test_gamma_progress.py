@@ -142,7 +142,7 @@ def test_end_to_end_outputs_resume_and_determinism(tmp_path):
     # same seed -> same metrics (other than the wall-clock speed)
     gp.train(dataclasses.replace(cfg, name="again", gif=False))
     again = read_csv(tmp_path / "again" / "metrics.csv")
-    drop = lambda rs: [{k: v for k, v in r.items() if k != "steps_per_s"} for r in rs]  # noqa: E731
+    drop = lambda rs: [{k: v for k, v in r.items() if not k.startswith("steps_per")} for r in rs]  # noqa: E731
     assert drop(rows) == drop(again)
     # resume: extend the finished 600-step run to 1000 steps; the step count continues
     gp.train(dataclasses.replace(cfg, steps=1000, resume=True, gif=False))
