@@ -285,6 +285,7 @@ def load_results(configs):
             rows = list(csv.DictReader(f))
         results.append(dict(method=c.method, world=c.world, behavior=c.animate + ("-stoch" if c.stochastic else ""),
                             seed=c.seed, final_loss=summary[f"final_val_{c.animate}"], ratio=summary["animate_noise_ratio"],
+                            share=summary[f"share_q3_{c.animate}"],
                             curve=([int(r["step"]) for r in rows], [float(r[f"val_{c.animate}"]) for r in rows]),
                             seen=np.load(os.path.join(d, "seen.npy"))))
     return results
@@ -339,6 +340,25 @@ PAPER_TABLE2 = {"gamma": ("0/8", "0/8"), "delta": ("7/8", "0/8"), "rnd": ("2/8",
                 "adversarial": ("0/8", "8/8"), "random": ("-", "-")}
 
 
+def behaviour_table(results):
+    """Per world x behaviour x method: mean and s.e. over seeds of the final animate validation loss
+    (mean of the last 5 evaluations), the animate/noise attention ratio and the animate share of steps."""
+    lines = ["| world | behaviour | method | final animate val loss | animate/noise attention | animate share |",
+             "|---|---|---|---|---|---|"]
+    for world in dict.fromkeys(r["world"] for r in results):
+        for beh in dict.fromkeys(r["behavior"] for r in _group(results, world=world)):
+            for m in dict.fromkeys(r["method"] for r in results):
+                runs = _group(results, world=world, behavior=beh, method=m)
+                if runs:
+                    cells = []
+                    for key in ("final_loss", "ratio", "share"):
+                        v = [r[key] for r in runs]
+                        se = np.std(v, ddof=1) / np.sqrt(len(v)) if len(v) > 1 else float("nan")
+                        cells.append(f"{np.mean(v):.3f} ± {se:.3f}")
+                    lines.append(f"| {world} | {beh} | {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def tables_markdown(results):
     t1, t2 = table1(results), table2(results)
     methods = list(dict.fromkeys(r["method"] for r in results))
@@ -354,6 +374,8 @@ def tables_markdown(results):
         (hi, ni), (hf, nf) = t2[m]["indifference"], t2[m]["fixation"]
         pi, pf = PAPER_TABLE2.get(m, ("?", "?"))
         lines.append(f"| {m} | {hi}/{ni} [{pi}] | {hf}/{nf} [{pf}] |")
+    n_seeds = len(dict.fromkeys(r["seed"] for r in results))
+    lines += ["", f"Per behaviour: mean ± s.e. over {n_seeds} seeds", ""] + behaviour_table(results)
     return "\n".join(lines) + "\n"
 
 

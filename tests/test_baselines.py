@@ -90,7 +90,8 @@ def test_random_never_updates_the_controller(tmp_path, monkeypatch):
 
 
 def fake(method, world, behavior, seed, final_loss, ratio):
-    return dict(method=method, world=world, behavior=behavior, seed=seed, final_loss=final_loss, ratio=ratio)
+    return dict(method=method, world=world, behavior=behavior, seed=seed, final_loss=final_loss, ratio=ratio,
+                share=ratio / 10)
 
 
 def test_tables_on_synthetic_results():
@@ -110,6 +111,7 @@ def test_tables_on_synthetic_results():
     assert t2["random"] == {"indifference": (1, 1), "fixation": (0, 1)}
     md = bl.tables_markdown(res)
     assert "| gamma | 3.00 (1.00) [7.83] | 0.50 (0.00) [13.79] |" in md
+    assert "| mixture | chasing | gamma | 0.750 ± 0.250 | 2.050 ± 0.950 | 0.205 ± 0.095 |" in md
 
 
 def test_tiny_sweep_writes_tables_and_skips_done_runs(tmp_path, capsys):
