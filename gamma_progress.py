@@ -59,6 +59,7 @@ class Config:
     eps_start: float = arg(1.0, "ε-greedy: initial ε")
     eps_end: float = arg(0.05, "ε-greedy: final ε")
     eps_decay: float = arg(0.2, "ε-greedy: fraction of the run over which ε decays linearly")
+    reward_norm: float = arg(1e-3, "divide rewards by their running RMS, an EMA of this rate per step (0: off)")
     prefill: int = arg(500, "random steps before the first update")
     eval_every: int = arg(1000, "steps between evaluations (validation loss, attention, checkpoint)")
     val_episodes: int = arg(8, "validation trajectories per behaviour")
@@ -276,6 +277,25 @@ def dqn_update(q, q_target, opt, s, a, r, s_next, discount):
     return loss.item()
 
 
+class RewardScale:
+    """Divides rewards by their running root mean square (an EMA of r², rate `rate` per reward). The
+    paper is silent on reward scale; ours shrinks ~100x over a run as θ_old catches up (early on
+    L(θ_old) is large everywhere), which would leave the DQN with stale, early-scale Q-values.
+    rate 0: rewards as they are."""
+
+    def __init__(self, rate):
+        self.rate, self.sq = rate, None
+
+    def normalize(self, r):  # r (N,) in collection order
+        if not self.rate:
+            return r
+        out = np.empty_like(r)
+        for i, ri in enumerate(r):
+            self.sq = ri * ri if self.sq is None else self.sq + self.rate * (ri * ri - self.sq)
+            out[i] = ri / (np.sqrt(self.sq) + 1e-8)
+        return out
+
+
 class Replay:
     """One buffer B shared by the world model and the controller (Algorithm 1): the observation
     stream obs[0..n], actions act[j] (obs[j] -> obs[j+1]), the reward of act[j] (fixed when it was
@@ -357,6 +377,7 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
     q_opt = torch.optim.Adam(q.parameters(), lr=cfg.q_lr)
     buf = Replay(cfg.steps, envs.OBS_DIM, W)
     val = validation_windows(env, cfg)
+    reward_scale = RewardScale(cfg.reward_norm)
     metrics, n_q_updates, rewarded = [], 0, W - 1  # rewards are known for windows ending at obs <= rewarded
     wm_loss = q_loss = float("nan")
 
@@ -365,6 +386,7 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
         wm.load_state_dict(ck["wm"]), wm_opt.load_state_dict(ck["wm_opt"]), signal.load_state_dict(ck["signal"])
         q.load_state_dict(ck["q"]), q_target.load_state_dict(ck["q_target"]), q_opt.load_state_dict(ck["q_opt"])
         buf, env, metrics, n_q_updates, rewarded = ck["buffer"], ck["env"], ck["metrics"], ck["n_q_updates"], ck["rewarded"]
+        reward_scale = ck["reward_scale"]
         buf.grow(cfg.steps)
         rng.bit_generator.state, _ = ck["rng"], torch.set_rng_state(ck["torch_rng"])
     else:
@@ -394,7 +416,7 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
             # change in update rounds, so computing them here in one batch equals computing them per step.
             ends = np.arange(rewarded + 1, buf.n + 1)
             x, a = buf.windows(ends)
-            buf.rew[ends - 1] = signal.reward(tensor(x), tensor(a)).cpu().numpy()
+            buf.rew[ends - 1] = reward_scale.normalize(signal.reward(tensor(x), tensor(a)).cpu().numpy())
             rewarded = buf.n
             lo = max(W, buf.n - cfg.buffer + 1) if cfg.buffer else W
             for _ in range(cfg.updates):  # for j = 1..M
@@ -427,7 +449,7 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
             save_checkpoint(ckpt_path, dict(
                 wm=wm.state_dict(), wm_opt=wm_opt.state_dict(), signal=signal.state_dict(), q=q.state_dict(),
                 q_target=q_target.state_dict(), q_opt=q_opt.state_dict(), buffer=buf, env=env, metrics=metrics,
-                n_q_updates=n_q_updates, rewarded=rewarded, rng=rng.bit_generator.state,
+                n_q_updates=n_q_updates, rewarded=rewarded, reward_scale=reward_scale, rng=rng.bit_generator.state,
                 torch_rng=torch.get_rng_state()))
             bar.set_postfix(val_animate=f"{row['val_' + cfg.animate]:.3f}", ratio=f"{row['animate_noise_ratio']:.2f}")
     bar.close()

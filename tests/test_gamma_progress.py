@@ -211,3 +211,13 @@ def test_attention_differential():
     seen = np.array([3] * 500 + [0] * 500)
     d = gp.attention_differential(seen, window=500)
     assert d[0] == pytest.approx(1.0) and d[-1] == pytest.approx(-1 / 3)
+
+
+def test_reward_scale_divides_by_running_rms():
+    r = np.array([2.0, -2.0, 4.0, 1.0])
+    out = gp.RewardScale(0.5).normalize(r.copy())
+    sq = [4.0, 4.0, 4.0 + 0.5 * (16 - 4.0), 10.0 + 0.5 * (1 - 10.0)]  # EMA of r², started at r_0²
+    assert np.allclose(out, r / np.sqrt(sq))
+    big = gp.RewardScale(0.01).normalize(1000.0 * r)
+    assert np.allclose(big, gp.RewardScale(0.01).normalize(r))  # scale-free
+    assert np.array_equal(gp.RewardScale(0.0).normalize(r), r)  # off
