@@ -1,0 +1,1057 @@
+"""dreamer_lite: a compact DreamerV3 (Hafner et al., "Mastering Diverse Domains through World Models").
+
+DreamerV3 is the backbone and the main baseline of the RWM paper; its world-model losses are the RWM
+paper's Eq. 2-5 (../shared/papers/002_d702232afccf10d0.txt, Section 3.1). Everything is in this file:
+symlog and two-hot (DreamerV3 "Robust predictions"), the RSSM with categorical latents ("World model
+learning"), KL balancing with free bits (RWM Eq. 4-5), the actor-critic trained in imagination
+("Actor critic learning") and the replay/train-ratio loop. `rwm.py` imports the RSSM, the heads, the
+losses and the actor-critic update from here; none of them reads a config or global state:
+  RSSM (any embedding in), WorldModel(encoder, decoder, rssm, ...) with .loss and .imagine, kl_losses,
+  TwoHot, symlog/symexp, mlp, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
+
+Run:  python dreamer_lite.py --env CartPole-v1
+      python dreamer_lite.py --env VoxelMine-v0 --task stone
+"""
+import argparse
+import copy
+import csv
+import dataclasses
+import inspect
+import json
+import math
+import os
+import re
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+# -- config ----------------------------------------------------------------------------------------
+@dataclass
+class Config:
+    env: str = "CartPole-v1"  # gymnasium env id with Discrete actions (CartPole-v1, VoxelMine-v0, ...)
+    task: str = "stone"  # VoxelMine task (stone, iron, gold, diamond); ignored by other envs
+    name: str = ""  # run name under runs/dreamer_lite/ (default: <env>_s<seed>)
+    seed: int = 0  # seeds numpy, torch and the envs
+    device: str = "auto"  # auto | cpu | cuda
+    threads: int = 0  # torch CPU threads (0: torch's default)
+    steps: int = 50_000  # env steps in total (summed over the parallel envs)
+    num_envs: int = 1  # parallel envs through gymnasium's vector API
+    prefill: int = 1_000  # env steps with uniform random actions before training starts
+    train_ratio: float = 128.0  # replayed steps per env step: updates per env step = ratio / (B * T)
+    batch_size: int = 16  # B: sequences per world-model update
+    seq_len: int = 32  # T: length of each replayed sequence (DreamerV3: 64)
+    replay_size: int = 1_000_000  # replay capacity in env steps (per env: replay_size // num_envs)
+    deter: int = 64  # GRU deterministic state size |h| (sized for a 2-core CPU; DreamerV3 XS-S: 256-512)
+    groups: int = 8  # categorical latent z: number of one-hot groups (DreamerV3: 32)
+    classes: int = 8  # categorical latent z: classes per group (DreamerV3: 32)
+    units: int = 64  # hidden units of every MLP
+    layers: int = 2  # hidden layers of every MLP head (encoder, decoder, reward, continue, actor, critic)
+    cnn_depth: int = 16  # channels of the first image-encoder conv (doubles per layer)
+    id_embed: int = 8  # embedding size per integer block id (Dict voxel observations)
+    unimix: float = 0.01  # DreamerV3: 1% uniform mix in every categorical (latents and actor)
+    free_nats: float = 1.0  # RWM Eq. 4-5: free bits, KL clipped below at this many nats
+    beta_pred: float = 1.0  # RWM Eq. 2: weight of the prediction loss
+    beta_dyn: float = 0.5  # RWM Eq. 2: weight of the dynamics loss
+    beta_rep: float = 0.1  # RWM Eq. 2: weight of the representation loss
+    horizon: int = 15  # imagination horizon H
+    gamma: float = 0.997  # discount γ (DreamerV3: 1 - 1/333)
+    lam: float = 0.95  # λ of the λ-returns
+    entropy: float = 3e-4  # actor entropy scale η
+    slow_critic_rate: float = 0.02  # EMA rate of the slow critic target
+    slow_critic_reg: float = 1.0  # weight of the critic regulariser towards the slow critic
+    retnorm_decay: float = 0.99  # EMA decay of the return percentiles (5th, 95th)
+    wm_lr: float = 1e-4  # world-model Adam learning rate
+    actor_lr: float = 3e-5  # actor Adam learning rate
+    critic_lr: float = 3e-5  # critic Adam learning rate
+    wm_clip: float = 1000.0  # world-model gradient-norm clip
+    ac_clip: float = 100.0  # actor and critic gradient-norm clip
+    log_every: int = 1_000  # env steps between metrics.csv rows
+    ckpt_every: int = 10_000  # env steps between checkpoints (one is always written at the end)
+    open_loop_context: int = 5  # observed steps before the open-loop prediction plot imagines
+    resume: bool = False  # continue the run in runs/dreamer_lite/<name>/ from its checkpoint
+    quiet: bool = False  # no progress bar
+    plots: bool = True  # write the return-curve and open-loop PNGs at the end
+
+
+def _field_help() -> dict:
+    """The one-line comment after each Config field, used as its --help text."""
+    try:
+        src = inspect.getsource(Config)
+    except (OSError, TypeError):  # no source (frozen app): plain help
+        return {}
+    return {m.group(1): m.group(2) for m in re.finditer(r"^\s+(\w+): \w+ = .*?  # (.*)$", src, re.M)}
+
+
+def parse_config(argv=None) -> Config:
+    """Build an argparse parser from the Config dataclass (one flag per field) and parse argv."""
+    helps = _field_help()
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(Config):
+        kind = {"int": int, "float": float, "str": str, "bool": bool}[getattr(f.type, "__name__", f.type)]
+        h = f"{helps.get(f.name, '')} (default: {f.default})".replace("%", "%%")
+        if kind is bool:
+            p.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, default=f.default, help=h)
+        else:
+            p.add_argument(f"--{f.name}", type=kind, default=f.default, help=h)
+    return Config(**vars(p.parse_args(argv)))
+
+
+# -- env factory -----------------------------------------------------------------------------------
+def make_env(env_id: str, task: str = "stone") -> gym.Env:
+    """One env. VoxelMine needs envs.py (imported only here so CartPole works without it)."""
+    kwargs = {}
+    if env_id.startswith("VoxelMine"):
+        import envs  # noqa: F401  registers VoxelMine-v0
+        kwargs["task"] = task
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.Error as e:
+        raise ValueError(f"Cannot make env {env_id!r}: {e}") from None
+
+
+def make_vector_env(cfg: Config) -> gym.vector.VectorEnv:
+    """cfg.num_envs copies in a SyncVectorEnv; auto-reset on the step after an episode ends."""
+    envs = gym.vector.SyncVectorEnv([lambda: make_env(cfg.env, cfg.task) for _ in range(cfg.num_envs)],
+                                    autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    if not isinstance(envs.single_action_space, gym.spaces.Discrete):
+        raise ValueError(f"Discrete actions only: {cfg.env} has action space {envs.single_action_space}")
+    return envs
+
+
+# -- symlog and two-hot (DreamerV3 "Robust predictions") ------------------------------------------
+def symlog(x: torch.Tensor) -> torch.Tensor:
+    """DreamerV3: symlog(x) = sign(x) ln(|x| + 1)."""
+    return torch.sign(x) * torch.log1p(torch.abs(x))
+
+
+def symexp(x: torch.Tensor) -> torch.Tensor:
+    """DreamerV3: symexp(x) = sign(x) (exp(|x|) - 1), the inverse of symlog."""
+    return torch.sign(x) * torch.expm1(torch.abs(x))
+
+
+class TwoHot:
+    """Two-hot encoding of symlog(y) over `num_bins` bins evenly spaced in symlog space on [low, high].
+
+    DreamerV3: the network outputs logits over the bins; the prediction is symexp(softmax(logits) . B)
+    and the loss is the cross-entropy against twohot(symlog(y)). Stateless apart from the bin values.
+    """
+
+    def __init__(self, num_bins: int = 255, low: float = -20.0, high: float = 20.0):
+        self.bins = torch.linspace(low, high, num_bins)  # (K,) in symlog space
+
+    def encode(self, y: torch.Tensor) -> torch.Tensor:
+        """(...) raw targets -> (..., K) weights on the two bins around symlog(y), summing to 1."""
+        bins = self.bins.to(y.device)
+        x = symlog(y).clamp(bins[0], bins[-1])
+        hi = torch.bucketize(x, bins).clamp(1, len(bins) - 1)  # first bin >= x
+        lo = hi - 1
+        w_hi = (x - bins[lo]) / (bins[hi] - bins[lo])
+        out = torch.zeros(*y.shape, len(bins), device=y.device)
+        out.scatter_(-1, lo.unsqueeze(-1), (1 - w_hi).unsqueeze(-1))
+        out.scatter_add_(-1, hi.unsqueeze(-1), w_hi.unsqueeze(-1))
+        return out
+
+    def decode(self, weights: torch.Tensor) -> torch.Tensor:
+        """(..., K) probabilities (or two-hot weights) -> (...) raw values symexp(w . B)."""
+        return symexp(weights @ self.bins.to(weights.device))
+
+    def mean(self, logits: torch.Tensor) -> torch.Tensor:
+        """(..., K) logits -> (...) predicted raw value."""
+        return self.decode(logits.softmax(-1))
+
+    def loss(self, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """(..., K) logits, (...) raw targets -> (...) cross-entropy against twohot(symlog(y))."""
+        return -(self.encode(y) * logits.log_softmax(-1)).sum(-1)
+
+
+# -- networks --------------------------------------------------------------------------------------
+def mlp(inp: int, out: int, units: int, layers: int, zero_out: bool = False) -> nn.Sequential:
+    """`layers` x (Linear, LayerNorm, SiLU) then a Linear output (DreamerV3 uses LayerNorm + SiLU).
+
+    zero_out initialises the output layer to zero (DreamerV3 does so for the reward and critic heads,
+    so that early predictions are 0 instead of large random values)."""
+    mods, d = [], inp
+    for _ in range(layers):
+        mods += [nn.Linear(d, units), nn.LayerNorm(units), nn.SiLU()]
+        d = units
+    head = nn.Linear(d, out)
+    if zero_out:
+        nn.init.zeros_(head.weight)
+        nn.init.zeros_(head.bias)
+    return nn.Sequential(*mods, head)
+
+
+def categorical_probs(logits: torch.Tensor, unimix: float) -> torch.Tensor:
+    """(..., C) logits -> probabilities mixed with `unimix` uniform (DreamerV3: 1% unimix)."""
+    probs = logits.softmax(-1)
+    return (1 - unimix) * probs + unimix / logits.shape[-1]
+
+
+def sample_onehot(probs: torch.Tensor) -> torch.Tensor:
+    """(..., C) probabilities -> one-hot sample with straight-through gradients (DreamerV3)."""
+    u = torch.rand(*probs.shape[:-1], 1, device=probs.device)  # inverse-CDF sampling, cheaper than multinomial
+    idx = (probs.detach().cumsum(-1) < u).sum(-1).clamp(max=probs.shape[-1] - 1)  # (...)
+    onehot = F.one_hot(idx, probs.shape[-1]).to(probs.dtype)
+    return onehot + probs - probs.detach()  # value: one-hot; gradient: d probs
+
+
+def obs_kind(space: gym.Space) -> str:
+    """How one observation entry is encoded (our rule; DreamerV3 only has vectors and images):
+    'image': uint8 HxWxC Box with C in (1, 3, 4) and high 255; 'ids': Discrete, or an integer Box of
+    2+ dims (a grid/cube of category ids such as block types) with at most 1024 ids; 'vector':
+    everything else (floats, and 1-D integer counts like position, inventory, health)."""
+    if isinstance(space, gym.spaces.Discrete):
+        return "ids"
+    if not isinstance(space, gym.spaces.Box):
+        raise ValueError(f"Unsupported observation space {space}: use Box, Discrete or a Dict of them")
+    if space.dtype == np.uint8 and len(space.shape) == 3 and space.shape[-1] in (1, 3, 4) and space.high.max() == 255:
+        return "image"
+    if np.issubdtype(space.dtype, np.integer) and len(space.shape) >= 2 and id_range(space)[1] <= 1024:
+        return "ids"
+    return "vector"
+
+
+def id_range(space: gym.Space) -> tuple:
+    """(lowest id, number of ids) of an integer Box or Discrete space."""
+    if isinstance(space, gym.spaces.Discrete):
+        return int(space.start), int(space.n)
+    return int(space.low.min()), int(space.high.max() - space.low.min() + 1)
+
+
+def space_dict(space: gym.Space) -> dict:
+    """The observation space as {key: space}; a non-Dict space becomes {'obs': space}."""
+    return dict(space.spaces) if isinstance(space, gym.spaces.Dict) else {"obs": space}
+
+
+def cnn_layers(shape: tuple) -> int:
+    """Number of stride-2 convs that bring an HxW image to at most 4 on its shorter side."""
+    h, w = shape[:2]
+    n = max(1, int(math.log2(min(h, w) / 4)))
+    if h % 2 ** n or w % 2 ** n:
+        raise ValueError(f"Image observations need H and W divisible by {2 ** n}, got {shape}")
+    return n
+
+
+class Encoder(nn.Module):
+    """Observation dict -> embedding vector, one branch per key (DreamerV3 multi-encoder).
+
+    'vector' keys: symlog then an MLP; 'ids' keys (e.g. VoxelMine's block-id cube): a learned
+    embedding per id, flattened, then an MLP; 'image' keys (uint8 HxWxC): a small stride-2 CNN.
+    Input: {key: (N, *shape)} tensors from `to_torch`; output (N, embed_dim)."""
+
+    def __init__(self, space: gym.Space, units: int, layers: int, cnn_depth: int, id_embed: int):
+        super().__init__()
+        self.spaces = space_dict(space)
+        self.nets, self.embeds, self.low = nn.ModuleDict(), nn.ModuleDict(), {}
+        self.embed_dim = 0
+        for key, sp in self.spaces.items():
+            kind = obs_kind(sp)
+            if kind == "image":
+                n, c, d, convs = cnn_layers(sp.shape), sp.shape[-1], cnn_depth, []
+                for i in range(n):
+                    convs += [nn.Conv2d(c, d * 2 ** i, 4, 2, 1), nn.GroupNorm(1, d * 2 ** i), nn.SiLU()]
+                    c = d * 2 ** i
+                self.nets[key] = nn.Sequential(*convs, nn.Flatten())
+                self.embed_dim += c * (sp.shape[0] // 2 ** n) * (sp.shape[1] // 2 ** n)
+            elif kind == "ids":
+                self.low[key], num = id_range(sp)
+                self.embeds[key] = nn.Embedding(num, id_embed)
+                self.nets[key] = mlp(int(np.prod(sp.shape)) * id_embed, units, units, layers - 1)
+                self.embed_dim += units
+            else:
+                self.nets[key] = mlp(int(np.prod(sp.shape)), units, units, layers - 1)
+                self.embed_dim += units
+
+    def forward(self, obs: dict) -> torch.Tensor:
+        outs = []
+        for key, sp in self.spaces.items():
+            x = obs[key]
+            lead = x.shape[:x.dim() - len(sp.shape)]  # batch dims, e.g. (B, T)
+            kind = obs_kind(sp)
+            if kind == "image":
+                x = x.reshape(-1, *sp.shape).permute(0, 3, 1, 2) / 255.0 - 0.5  # (N, C, H, W)
+            elif kind == "ids":
+                x = self.embeds[key](x.reshape(-1, *sp.shape) - self.low[key]).flatten(1)  # (N, prod*E)
+            else:
+                x = symlog(x.reshape(-1, int(np.prod(sp.shape))))  # DreamerV3: symlog inputs
+            outs.append(self.nets[key](x).reshape(*lead, -1))
+        return torch.cat(outs, -1)  # (..., embed_dim)
+
+
+class Decoder(nn.Module):
+    """Latent feature (..., F) -> reconstruction loss per observation key, summed (L_pred's decoder
+    term; for graphs rwm.py swaps in its own L_graph). 'vector': symlog MSE; 'ids': cross-entropy per
+    cell; 'image': MSE on pixels scaled to [-0.5, 0.5] through a transposed CNN."""
+
+    def __init__(self, space: gym.Space, feat_dim: int, units: int, layers: int, cnn_depth: int):
+        super().__init__()
+        self.spaces = space_dict(space)
+        self.nets, self.low, self.num = nn.ModuleDict(), {}, {}
+        for key, sp in self.spaces.items():
+            kind = obs_kind(sp)
+            if kind == "image":
+                n, c = cnn_layers(sp.shape), cnn_depth * 2 ** (cnn_layers(sp.shape) - 1)
+                h, w = sp.shape[0] // 2 ** n, sp.shape[1] // 2 ** n
+                mods = [nn.Linear(feat_dim, c * h * w), nn.Unflatten(-1, (c, h, w))]
+                for i in reversed(range(n)):
+                    out = sp.shape[-1] if i == 0 else cnn_depth * 2 ** (i - 1)
+                    mods += [nn.ConvTranspose2d(c, out, 4, 2, 1)]
+                    if i:
+                        mods += [nn.GroupNorm(1, out), nn.SiLU()]
+                    c = out
+                self.nets[key] = nn.Sequential(*mods)
+            elif kind == "ids":
+                self.low[key], self.num[key] = id_range(sp)
+                self.nets[key] = mlp(feat_dim, int(np.prod(sp.shape)) * self.num[key], units, layers)
+            else:
+                self.nets[key] = mlp(feat_dim, int(np.prod(sp.shape)), units, layers)
+
+    def predict(self, feat: torch.Tensor) -> dict:
+        """(..., F) -> {key: prediction}: vector (..., *shape) raw values, ids (..., *shape) argmax ids,
+        image (..., H, W, C) in [0, 255]."""
+        out, lead = {}, feat.shape[:-1]
+        for key, sp in self.spaces.items():
+            y, kind = self.nets[key](feat.reshape(-1, feat.shape[-1])), obs_kind(sp)
+            if kind == "image":
+                out[key] = ((y.permute(0, 2, 3, 1) + 0.5) * 255).clamp(0, 255).reshape(*lead, *sp.shape)
+            elif kind == "ids":
+                out[key] = y.reshape(*lead, *sp.shape, self.num[key]).argmax(-1) + self.low[key]
+            else:
+                out[key] = symexp(y).reshape(*lead, *sp.shape)
+        return out
+
+    def loss(self, feat: torch.Tensor, obs: dict) -> torch.Tensor:
+        """(B, T, F) features, {key: (B, T, *shape)} targets -> (B, T) reconstruction loss."""
+        total, lead = 0.0, feat.shape[:-1]
+        for key, sp in self.spaces.items():
+            y, kind = self.nets[key](feat.reshape(-1, feat.shape[-1])), obs_kind(sp)
+            x = obs[key].reshape(-1, *sp.shape)
+            if kind == "image":
+                target = x.permute(0, 3, 1, 2) / 255.0 - 0.5
+                total = total + ((y - target) ** 2).flatten(1).sum(-1).reshape(lead)
+            elif kind == "ids":
+                logits = y.reshape(-1, self.num[key])  # (N * cells, num_ids)
+                ce = F.cross_entropy(logits, (x - self.low[key]).reshape(-1), reduction="none")
+                total = total + ce.reshape(x.shape[0], -1).sum(-1).reshape(lead)
+            else:  # DreamerV3: symlog squared error
+                total = total + ((y - symlog(x.reshape(x.shape[0], -1))) ** 2).sum(-1).reshape(lead)
+        return total
+
+
+class RSSM(nn.Module):
+    """Recurrent state-space model (DreamerV3 "World model learning"; RWM Section 3.1).
+
+    Sequence model h_t = f(h_{t-1}, z_{t-1}, a_{t-1}) (a GRU), posterior q(z_t | h_t, x_t) from any
+    embedding vector of x_t (so rwm.py can feed graph embeddings), prior p(z_t | h_t). z_t is
+    `groups` one-hot categoricals of `classes` classes with 1% unimix and straight-through samples.
+    The state is a dict {'h': (N, deter), 'z': (N, groups * classes)}; the feature is cat(h, z)."""
+
+    def __init__(self, embed_dim: int, action_dim: int, deter: int = 256, groups: int = 16,
+                 classes: int = 16, units: int = 256, unimix: float = 0.01):
+        super().__init__()
+        self.deter, self.groups, self.classes, self.unimix = deter, groups, classes, unimix
+        self.stoch = groups * classes
+        self.feat_dim = deter + self.stoch
+        self.inp = nn.Sequential(nn.Linear(self.stoch + action_dim, units), nn.LayerNorm(units), nn.SiLU())
+        self.gru = nn.GRUCell(units, deter)  # a plain GRU cell; DreamerV3 uses a LayerNorm GRU variant
+        self.prior_net = mlp(deter, self.stoch, units, 1)
+        self.post_net = mlp(deter + embed_dim, self.stoch, units, 1)
+
+    def initial(self, n: int, device=None) -> dict:
+        """Zero state for n sequences (DreamerV3 learns it; zeros is the common simpler choice)."""
+        return {"h": torch.zeros(n, self.deter, device=device), "z": torch.zeros(n, self.stoch, device=device)}
+
+    def sample(self, logits: torch.Tensor) -> torch.Tensor:
+        """(N, groups * classes) logits -> (N, groups * classes) straight-through one-hot sample."""
+        probs = categorical_probs(logits.reshape(-1, self.groups, self.classes), self.unimix)
+        return sample_onehot(probs).reshape(logits.shape)
+
+    def img_step(self, state: dict, action: torch.Tensor) -> tuple:
+        """Prior step: (state at t-1, (N, A) a_{t-1}) -> (state at t with z ~ p(z|h), prior logits)."""
+        h = self.gru(self.inp(torch.cat([state["z"], action], -1)), state["h"])  # RWM 3.1: h_t = f(h, z, a)
+        logits = self.prior_net(h)  # (N, stoch) RWM 3.1: dynamics predictor p(z_t | h_t)
+        return {"h": h, "z": self.sample(logits)}, logits
+
+    def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
+                state: dict = None) -> tuple:
+        """Posterior roll over a sequence.
+
+        embed (B, T, E) embeddings of x_t; action (B, T, A) the action a_{t-1} that led to x_t;
+        is_first (B, T) 1 where an episode starts (the state and previous action are reset there).
+        Returns (states {'h': (B, T, deter), 'z': (B, T, stoch)}, post logits (B, T, stoch),
+        prior logits (B, T, stoch)). The prior is evaluated on all h_t at once after the loop."""
+        B, T = embed.shape[:2]
+        state = state or self.initial(B, embed.device)
+        hs, zs, post = [], [], []
+        for t in range(T):  # the one unavoidable time loop
+            keep = (1.0 - is_first[:, t].float()).unsqueeze(-1)  # (B, 1)
+            prev = {"h": state["h"] * keep, "z": state["z"] * keep}
+            h = self.gru(self.inp(torch.cat([prev["z"], action[:, t] * keep], -1)), prev["h"])  # (B, deter)
+            logits = self.post_net(torch.cat([h, embed[:, t]], -1))  # (B, stoch) RWM 3.1: q(z_t | h_t, x_t)
+            state = {"h": h, "z": self.sample(logits)}
+            hs.append(h)
+            zs.append(state["z"])
+            post.append(logits)
+        h = torch.stack(hs, 1)  # (B, T, deter)
+        return {"h": h, "z": torch.stack(zs, 1)}, torch.stack(post, 1), self.prior_net(h)
+
+    def obs_step(self, state: dict, action: torch.Tensor, embed: torch.Tensor, is_first: torch.Tensor) -> dict:
+        """One posterior step for acting: (N, ...) inputs as in `observe` without the time axis."""
+        states, _, _ = self.observe(embed[:, None], action[:, None], is_first[:, None], state)
+        return {k: v[:, 0] for k, v in states.items()}
+
+    def imagine(self, start: dict, policy: Callable, horizon: int) -> tuple:
+        """Roll the prior `horizon` steps from `start` ({'h': (N, deter), 'z': (N, stoch)}).
+
+        policy(feat (N, F)) -> (N, A) action vector fed to the sequence model (one-hot for a
+        Discrete actor; rwm.py may feed a chosen candidate's attributes). Returns features
+        (H + 1, N, F) including the start, and actions (H, N, A). Run under torch.no_grad(): the
+        actor's gradient comes from re-scoring these actions (REINFORCE), not through the model."""
+        state, feats, actions = start, [self.feat(start)], []
+        for _ in range(horizon):
+            a = policy(feats[-1])
+            state, _ = self.img_step(state, a)
+            feats.append(self.feat(state))
+            actions.append(a)
+        return torch.stack(feats), torch.stack(actions)
+
+    @staticmethod
+    def feat(state: dict) -> torch.Tensor:
+        """(..., deter), (..., stoch) -> (..., F) the model state cat(h, z) that all heads read."""
+        return torch.cat([state["h"], state["z"]], -1)
+
+
+# -- world-model losses (RWM Eq. 2-5) --------------------------------------------------------------
+def categorical_kl(p_logits: torch.Tensor, q_logits: torch.Tensor, groups: int, unimix: float) -> torch.Tensor:
+    """KL[p || q] of two grouped categoricals, (..., groups * classes) logits -> (...), summed over groups."""
+    shape = (*p_logits.shape[:-1], groups, -1)
+    p = categorical_probs(p_logits.reshape(shape), unimix)
+    q = categorical_probs(q_logits.reshape(shape), unimix)
+    return (p * (p.log() - q.log())).sum((-2, -1))
+
+
+def kl_losses(post_logits: torch.Tensor, prior_logits: torch.Tensor, groups: int, unimix: float = 0.01,
+              free_nats: float = 1.0) -> tuple:
+    """KL balancing with free bits: (..., stoch) posterior and prior logits -> (L_dyn, L_rep), each (...).
+
+    Below `free_nats` each loss is the constant free_nats with zero gradient."""
+    kl_dyn = categorical_kl(post_logits.detach(), prior_logits, groups, unimix)
+    kl_rep = categorical_kl(post_logits, prior_logits.detach(), groups, unimix)
+    l_dyn = torch.clamp(kl_dyn, min=free_nats)  # RWM Eq. 4: L_dyn = max(1, KL[sg(q) || p])
+    l_rep = torch.clamp(kl_rep, min=free_nats)  # RWM Eq. 5: L_rep = max(1, KL[q || sg(p)])
+    return l_dyn, l_rep
+
+
+class WorldModel(nn.Module):
+    """Encoder + RSSM + heads: decoder, two-hot reward, Bernoulli continue (RWM Eq. 2-5).
+
+    encoder: any module {key: (B, T, ...)} -> (B, T, E) with an `embed_dim` attribute; decoder: any
+    module with `loss(feat (B, T, F), obs) -> (B, T)` (rwm.py passes a graph encoder and a graph-metrics
+    decoder here). `WorldModel.for_space` builds the observation-space ones of this file."""
+
+    def __init__(self, encoder: nn.Module, decoder: nn.Module, rssm: "RSSM", units: int, layers: int):
+        super().__init__()
+        self.encoder, self.decoder, self.rssm = encoder, decoder, rssm
+        feat = rssm.feat_dim
+        self.reward = mlp(feat, 255, units, layers, zero_out=True)  # two-hot logits of r_t
+        self.cont = mlp(feat, 1, units, layers)  # Bernoulli logit of c_t = 1 - terminal_t
+        self.twohot = TwoHot()
+
+    @classmethod
+    def for_space(cls, obs_space: gym.Space, action_dim: int, cfg: Config) -> "WorldModel":
+        """Encoder/decoder for a Box, image or Dict observation space, sized by cfg."""
+        encoder = Encoder(obs_space, cfg.units, cfg.layers, cfg.cnn_depth, cfg.id_embed)
+        rssm = RSSM(encoder.embed_dim, action_dim, cfg.deter, cfg.groups, cfg.classes, cfg.units, cfg.unimix)
+        decoder = Decoder(obs_space, rssm.feat_dim, cfg.units, cfg.layers, cfg.cnn_depth)
+        return cls(encoder, decoder, rssm, cfg.units, cfg.layers)
+
+    def loss(self, batch: dict, free_nats: float, betas: tuple) -> tuple:
+        """One replay batch {obs: {key: (B, T, ...)}, action (B, T, A) previous actions, reward (B, T),
+        is_first (B, T), is_terminal (B, T)} -> (scalar loss, {name: float}, posterior states)."""
+        embed = self.encoder(batch["obs"])  # (B, T, E)
+        states, post, prior = self.rssm.observe(embed, batch["action"], batch["is_first"])
+        feat = self.rssm.feat(states)  # (B, T, F)
+        l_dec = self.decoder.loss(feat, batch["obs"])  # (B, T)
+        l_rew = self.twohot.loss(self.reward(feat), batch["reward"])  # (B, T)
+        l_con = F.binary_cross_entropy_with_logits(self.cont(feat)[..., 0], 1.0 - batch["is_terminal"],
+                                                   reduction="none")  # (B, T)
+        l_dyn, l_rep = kl_losses(post, prior, self.rssm.groups, self.rssm.unimix, free_nats)
+        l_pred = l_dec + l_rew + l_con  # RWM Eq. 3: L_pred = L_obs + L_rew + L_con (L_graph in RWM)
+        b_pred, b_dyn, b_rep = betas
+        loss = (b_pred * l_pred + b_dyn * l_dyn + b_rep * l_rep).mean()  # RWM Eq. 2, mean over (B, T)
+        parts = {"wm": loss, "dec": l_dec.mean(), "rew": l_rew.mean(), "con": l_con.mean(),
+                 "dyn": l_dyn.mean(), "rep": l_rep.mean()}
+        return loss, {k: v.item() for k, v in parts.items()}, {k: v.detach() for k, v in states.items()}
+
+    @torch.no_grad()
+    def imagine(self, start: dict, policy: Callable, horizon: int) -> tuple:
+        """Imagined trajectories from start states ({'h': (N, deter), 'z': (N, stoch)}, e.g. every
+        posterior state of a batch) -> feat (H + 1, N, F), action (H, N, A), reward (H, N) r_1..r_H,
+        cont (H, N) c_1..c_H as 0/1 (DreamerV3 uses the mode of the continue head)."""
+        feat, action = self.rssm.imagine(start, policy, horizon)
+        reward = self.twohot.mean(self.reward(feat[1:]))
+        cont = (self.cont(feat[1:])[..., 0] > 0).float()
+        return feat, action, reward, cont
+
+
+# -- actor-critic in imagination (DreamerV3 "Actor critic learning") --------------------------------
+def lambda_returns(reward: torch.Tensor, cont: torch.Tensor, value: torch.Tensor, gamma: float,
+                   lam: float) -> torch.Tensor:
+    """λ-returns R_0..R_{H-1}: reward (H, N) r_1..r_H, cont (H, N) c_1..c_H, value (H + 1, N) v_0..v_H.
+
+    DreamerV3: R_t = r_{t+1} + γ c_{t+1} ((1 - λ) v_{t+1} + λ R_{t+1}), bootstrapped with R_H = v_H."""
+    out, ret = [], value[-1]
+    for t in reversed(range(reward.shape[0])):
+        ret = reward[t] + gamma * cont[t] * ((1 - lam) * value[t + 1] + lam * ret)
+        out.append(ret)
+    return torch.stack(out[::-1])  # (H, N)
+
+
+class ReturnNorm(nn.Module):
+    """DreamerV3 return normalisation: S = EMA of (P95 - P5) of the λ-returns; advantages / max(1, S).
+
+    The two percentiles are tracked by separate EMAs (as DreamerV3's code does); buffers so they are
+    saved with the state dict."""
+
+    def __init__(self, decay: float = 0.99):
+        super().__init__()
+        self.decay = decay
+        self.register_buffer("low", torch.zeros(()))
+        self.register_buffer("high", torch.zeros(()))
+
+    def update(self, returns: torch.Tensor) -> None:
+        """Fold one batch of returns (any shape) into the percentile EMAs."""
+        q = torch.quantile(returns.detach().flatten().float(), torch.tensor([0.05, 0.95], device=returns.device))
+        self.low.mul_(self.decay).add_((1 - self.decay) * q[0])
+        self.high.mul_(self.decay).add_((1 - self.decay) * q[1])
+
+    def scale(self) -> torch.Tensor:
+        """max(1, P95 - P5): returns are divided by it, so small returns are not blown up."""
+        return torch.clamp(self.high - self.low, min=1.0)
+
+
+class Actor(nn.Module):
+    """Discrete policy π(a | s): MLP logits with 1% unimix. rwm.py can replace it by any module whose
+    policy gives (N, A) action vectors and whose log-probs/entropies it computes itself."""
+
+    def __init__(self, feat_dim: int, num_actions: int, units: int, layers: int, unimix: float = 0.01):
+        super().__init__()
+        self.net, self.unimix, self.num_actions = mlp(feat_dim, num_actions, units, layers), unimix, num_actions
+
+    def probs(self, feat: torch.Tensor) -> torch.Tensor:
+        """(..., F) -> (..., A) action probabilities."""
+        return categorical_probs(self.net(feat), self.unimix)
+
+    def sample(self, feat: torch.Tensor) -> torch.Tensor:
+        """(N, F) -> (N, A) one-hot actions."""
+        return sample_onehot(self.probs(feat)).detach()
+
+    def logp_entropy(self, feat: torch.Tensor, action: torch.Tensor) -> tuple:
+        """(..., F), one-hot (..., A) -> (log π(a|s), H[π(.|s)]), each (...)."""
+        logp = self.probs(feat).log()
+        return (logp * action).sum(-1), -(logp.exp() * logp).sum(-1)
+
+
+class Critic(nn.Module):
+    """v(s) as two-hot logits over symlog bins (DreamerV3), zero-initialised output."""
+
+    def __init__(self, feat_dim: int, units: int, layers: int):
+        super().__init__()
+        self.net, self.twohot = mlp(feat_dim, 255, units, layers, zero_out=True), TwoHot()
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        """(..., F) -> (..., 255) logits."""
+        return self.net(feat)
+
+    def value(self, feat: torch.Tensor) -> torch.Tensor:
+        """(..., F) -> (...) predicted return."""
+        return self.twohot.mean(self.net(feat))
+
+
+def actor_critic_losses(feat: torch.Tensor, logp: torch.Tensor, entropy: torch.Tensor, reward: torch.Tensor,
+                        cont: torch.Tensor, critic: Critic, slow_critic: Critic, retnorm: ReturnNorm,
+                        gamma: float = 0.997, lam: float = 0.95, eta: float = 3e-4,
+                        slow_reg: float = 1.0) -> tuple:
+    """DreamerV3 actor and critic losses on one imagined batch (no model gradients needed).
+
+    feat (H + 1, N, F) imagined features s_0..s_H; logp, entropy (H, N) log π(a_t|s_t) and H[π(.|s_t)]
+    with gradients into the actor; reward, cont (H, N) predicted r_1..r_H and c_1..c_H. Updates
+    retnorm. Returns (actor loss, critic loss, {name: float})."""
+    feat = feat.detach()
+    logits = critic(feat)  # (H + 1, N, K), one forward serves the targets and the loss
+    tw = critic.twohot
+    with torch.no_grad():
+        value = tw.mean(logits.detach())  # (H + 1, N) v_0..v_H (DreamerV3 v1 bootstraps from the fast critic)
+        ret = lambda_returns(reward, cont, value, gamma, lam)  # (H, N)
+        # Trajectory weight: probability of still being alive, w_0 = 1, w_t = prod_{k<=t} γ c_k.
+        weight = torch.cat([torch.ones_like(cont[:1]), torch.cumprod(gamma * cont, 0)[:-1]], 0)  # (H, N)
+        retnorm.update(ret)
+        adv = (ret - value[:-1]) / retnorm.scale()  # DreamerV3: (R - v) / max(1, S)
+        slow_target = slow_critic.value(feat[:-1])  # (H, N)
+    # DreamerV3 actor: REINFORCE for discrete actions plus entropy bonus η H[π].
+    actor_loss = -(weight * (logp * adv + eta * entropy)).mean()
+    # DreamerV3 critic: two-hot CE to the λ-return, plus a regulariser towards the slow (EMA) critic.
+    critic_loss = (weight * (tw.loss(logits[:-1], ret) + slow_reg * tw.loss(logits[:-1], slow_target))).mean()
+    stats = {"actor": actor_loss.item(), "critic": critic_loss.item(), "entropy": entropy.mean().item(),
+             "ret": ret.mean().item(), "ret_scale": retnorm.scale().item()}
+    return actor_loss, critic_loss, stats
+
+
+@torch.no_grad()
+def ema_update(slow: nn.Module, fast: nn.Module, rate: float) -> None:
+    """slow <- (1 - rate) slow + rate fast (DreamerV3 slow critic, rate 0.02 every update)."""
+    for ps, pf in zip(slow.parameters(), fast.parameters()):
+        ps.lerp_(pf, rate)
+
+
+# -- training --------------------------------------------------------------------------------------
+class Replay:
+    """Uniform replay of fixed-length sequences, one ring buffer column per parallel env.
+
+    Row t of a column holds (obs_t, a_{t-1}, r_t, is_first_t, is_terminal_t): the action that led to
+    obs_t and the reward received on arriving there, DreamerV3's layout. Sequences may cross episode
+    boundaries; is_first resets the RSSM there."""
+
+    def __init__(self, capacity: int, num_envs: int, rng: np.random.Generator):
+        self.capacity, self.num_envs, self.rng = capacity, num_envs, rng
+        self.data, self.ptr, self.size = None, 0, 0
+
+    def add(self, row: dict) -> None:
+        """row: flat {name: (num_envs, ...) array} ('obs/<key>' for observation entries)."""
+        if self.data is None:
+            self.data = {k: np.zeros((self.capacity, *v.shape), v.dtype) for k, v in row.items()}
+        for k, v in row.items():
+            self.data[k][self.ptr] = v
+        self.ptr, self.size = (self.ptr + 1) % self.capacity, min(self.size + 1, self.capacity)
+
+    def sample(self, batch: int, length: int) -> dict:
+        """-> {name: (batch, length, ...)} sequences with start positions and envs drawn uniformly."""
+        if self.size < length:
+            raise ValueError(f"Replay holds {self.size} steps per env, fewer than seq_len={length}")
+        oldest = self.ptr if self.size == self.capacity else 0
+        start = oldest + self.rng.integers(0, self.size - length + 1, batch)  # (batch,)
+        rows = (start[:, None] + np.arange(length)) % self.capacity  # (batch, length)
+        envs = self.rng.integers(0, self.num_envs, batch)[:, None]  # (batch, 1)
+        return {k: v[rows, envs] for k, v in self.data.items()}
+
+    def state_dict(self) -> dict:
+        return {"ptr": self.ptr, "size": self.size, "data": None if self.data is None else
+                {k: v[:self.size] if self.size < self.capacity else v for k, v in self.data.items()}}
+
+    def load_state_dict(self, s: dict) -> None:
+        self.ptr, self.size = s["ptr"], s["size"]
+        if s["data"] is not None:
+            self.data = {k: np.zeros((self.capacity, *v.shape[1:]), v.dtype) for k, v in s["data"].items()}
+            for k, v in s["data"].items():
+                self.data[k][:len(v)] = v
+
+
+def to_torch(rows: dict, obs_space: gym.Space, device) -> dict:
+    """Replay/env arrays -> the tensors the model reads: {'obs': {key: tensor}, 'action', ...}.
+
+    Integer observations stay integer (long) for the embedding, images stay 0..255 floats."""
+    out = {"obs": {}}
+    for k, v in rows.items():
+        t = torch.as_tensor(v, device=device)
+        if k.startswith("obs/"):
+            kind = obs_kind(space_dict(obs_space)[k[4:]])
+            out["obs"][k[4:]] = t.long() if kind == "ids" else t.float()
+        else:
+            out[k] = t.float()
+    return out
+
+
+def make_row(obs, prev_action: np.ndarray, reward: np.ndarray, is_first: np.ndarray, is_terminal: np.ndarray,
+             num_actions: int) -> dict:
+    """One replay row for N envs: obs (array or dict of arrays, leading N axis), prev_action (N,) ints
+    a_{t-1}, reward (N,) r_t, is_first (N,) bools, is_terminal (N,) bools -> {'obs/<key>': (N, ...),
+    'action': (N, A) one-hot (zero where is_first), 'reward', 'is_first', 'is_terminal': (N,) float32}."""
+    keep = ~np.asarray(is_first, bool)
+    row = {f"obs/{k}": np.asarray(v) for k, v in (obs.items() if isinstance(obs, dict) else [("obs", obs)])}
+    row["action"] = np.eye(num_actions, dtype=np.float32)[np.asarray(prev_action)] * keep[:, None]
+    row["reward"] = (np.asarray(reward) * keep).astype(np.float32)
+    row["is_first"] = (~keep).astype(np.float32)
+    row["is_terminal"] = np.asarray(is_terminal, np.float32)
+    return row
+
+
+class Agent:
+    """World model + actor + critic + slow critic + optimisers, and the update that trains them."""
+
+    def __init__(self, obs_space: gym.Space, num_actions: int, cfg: Config, device):
+        self.cfg, self.device, self.obs_space, self.num_actions = cfg, device, obs_space, num_actions
+        self.wm = WorldModel.for_space(obs_space, num_actions, cfg).to(device)
+        feat = self.wm.rssm.feat_dim
+        self.actor = Actor(feat, num_actions, cfg.units, cfg.layers, cfg.unimix).to(device)
+        self.critic = Critic(feat, cfg.units, cfg.layers).to(device)
+        self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.retnorm = ReturnNorm(cfg.retnorm_decay).to(device)
+        # DreamerV3 optimiser settings: Adam, eps 1e-8 (model) / 1e-5 (actor, critic).
+        self.opt_wm = torch.optim.Adam(self.wm.parameters(), cfg.wm_lr, eps=1e-8)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr, eps=1e-5)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr, eps=1e-5)
+
+    def modules(self) -> dict:
+        return {"wm": self.wm, "actor": self.actor, "critic": self.critic, "slow_critic": self.slow_critic,
+                "retnorm": self.retnorm, "opt_wm": self.opt_wm, "opt_actor": self.opt_actor,
+                "opt_critic": self.opt_critic}
+
+    @torch.no_grad()
+    def act(self, state: dict, obs: dict, prev_action: torch.Tensor, is_first: torch.Tensor,
+            random: bool = False) -> tuple:
+        """One acting step for N envs: posterior update with x_t, then a_t ~ π. -> (state, (N, A) one-hot)."""
+        state = self.wm.rssm.obs_step(state, prev_action, self.wm.encoder(obs), is_first)
+        if random:  # prefill: uniform random actions (drawn from torch's generator, so seeded)
+            idx = torch.randint(self.num_actions, (prev_action.shape[0],), device=self.device)
+            return state, F.one_hot(idx, self.num_actions).float()
+        return state, self.actor.sample(self.wm.rssm.feat(state))
+
+    def update(self, batch: dict) -> dict:
+        """One world-model update, then one actor-critic update in imagination from every posterior
+        state of the batch (DreamerV3 trains both on each replay batch). -> {loss name: float}."""
+        stats, states = self.update_world_model(batch)
+        start = {k: v.reshape(-1, v.shape[-1]) for k, v in states.items()}  # (B * T, ...) start states
+        return {**stats, **self.update_actor_critic(start)}
+
+    def update_world_model(self, batch: dict) -> tuple:
+        """One gradient step on RWM Eq. 2. -> ({name: float}, detached posterior states (B, T, ...))."""
+        cfg = self.cfg
+        loss, stats, states = self.wm.loss(batch, cfg.free_nats, (cfg.beta_pred, cfg.beta_dyn, cfg.beta_rep))
+        check_finite(loss, "world model")
+        self.opt_wm.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.wm.parameters(), cfg.wm_clip)
+        self.opt_wm.step()
+        return stats, states
+
+    def update_actor_critic(self, start: dict) -> dict:
+        """Imagine H steps from `start` with the actor, then one actor and one critic step and the slow
+        critic's EMA. The actor only needs sample(feat) and logp_entropy(feat, action). -> {name: float}."""
+        cfg = self.cfg
+        feat, action, reward, cont = self.wm.imagine(start, self.actor.sample, cfg.horizon)  # (H+1, N, F), ...
+        logp, entropy = self.actor.logp_entropy(feat[:-1], action)  # (H, N) with actor gradients
+        actor_loss, critic_loss, stats = actor_critic_losses(
+            feat, logp, entropy, reward, cont, self.critic, self.slow_critic, self.retnorm,
+            cfg.gamma, cfg.lam, cfg.entropy, cfg.slow_critic_reg)
+        check_finite(actor_loss, "actor")
+        check_finite(critic_loss, "critic")
+        for opt, net, loss in ((self.opt_actor, self.actor, actor_loss), (self.opt_critic, self.critic, critic_loss)):
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), cfg.ac_clip)
+            opt.step()
+        ema_update(self.slow_critic, self.critic, cfg.slow_critic_rate)
+        return stats
+
+
+def check_finite(loss: torch.Tensor, name: str) -> None:
+    """Raise FloatingPointError naming the loss; the training loop adds the step and keeps the checkpoint."""
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"{name} loss is {loss.item()}")
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda asked for, but torch sees no CUDA device")
+    if name not in ("cpu", "cuda"):
+        raise ValueError(f"--device must be auto, cpu or cuda, got {name!r}")
+    return torch.device(name)
+
+
+def save_checkpoint(path: str, obj: dict) -> None:
+    """Write atomically: a temp file in the same folder, then os.replace."""
+    tmp = path + ".tmp"
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+# metrics.csv, one row per log step: episode_return/length are means over the episodes that ended in the
+# window (the previous value is repeated if none did); return_avg20 is the mean of the last 20 episodes
+# (the key metric); losses are means over the window's updates;
+# sps/ups are env steps and updates per second over the window; wall is seconds since the run began.
+METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "episode_length", "wm", "dec",
+                 "rew", "con", "dyn", "rep", "actor", "critic", "entropy", "ret", "ret_scale", "sps", "ups", "wall"]
+TIMING_FIELDS = ("sps", "ups", "wall")  # the only columns that differ between two runs of one seed
+
+
+def validate(cfg: Config) -> None:
+    """Clear errors for impossible configs before any work."""
+    if cfg.steps <= 0 or cfg.num_envs <= 0 or cfg.batch_size <= 0 or cfg.seq_len <= 0 or cfg.horizon <= 0:
+        raise ValueError("steps, num_envs, batch_size, seq_len and horizon must be positive")
+    if cfg.replay_size // cfg.num_envs < cfg.seq_len:
+        raise ValueError("replay_size // num_envs must hold at least one sequence of seq_len")
+    if cfg.prefill < cfg.seq_len * cfg.num_envs:
+        raise ValueError(f"prefill ({cfg.prefill}) must cover one sequence per env (seq_len * num_envs = "
+                         f"{cfg.seq_len * cfg.num_envs}) so that the first update has data")
+    if cfg.train_ratio < 0 or cfg.layers < 1:
+        raise ValueError("train_ratio must be >= 0 and layers >= 1")
+
+
+def train(cfg: Config) -> dict:
+    """The DreamerV3 loop: act in the envs, store, and every env step do train_ratio / (B * T)
+    updates (world model, then actor-critic in imagination). Writes runs/dreamer_lite/<name>/ and
+    returns a summary dict. rwm.py builds its own loop from the pieces above."""
+    validate(cfg)
+    name = cfg.name or f"{cfg.env}_s{cfg.seed}"
+    run_dir = os.path.join("runs", "dreamer_lite", name)
+    ckpt_path, csv_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
+    os.makedirs(run_dir, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = pick_device(cfg.device)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+
+    envs = make_vector_env(cfg)
+    agent = Agent(envs.single_observation_space, envs.single_action_space.n, cfg, device)
+    replay = Replay(max(cfg.replay_size // cfg.num_envs, cfg.seq_len), cfg.num_envs, rng)
+    step, updates, credit, episodes, wall0, recent = 0, 0, 0.0, 0, 0.0, []
+    if cfg.resume:
+        step, updates, credit, episodes, wall0, recent = load_checkpoint(ckpt_path, agent, replay, rng)
+        keep_csv_rows(csv_path, step)
+    else:
+        with open(csv_path, "w", newline="") as f:
+            csv.writer(f).writerow(METRIC_FIELDS)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump(dataclasses.asdict(cfg), f, indent=2)
+
+    def checkpoint():
+        save_checkpoint(ckpt_path, {**{k: m.state_dict() for k, m in agent.modules().items()},
+                                    "replay": replay.state_dict(), "np_rng": rng.bit_generator.state,
+                                    "torch_rng": torch.get_rng_state(), "step": step, "updates": updates,
+                                    "credit": credit, "episodes": episodes, "wall": time.time() - t_start,
+                                    "recent": recent,
+                                    "config": dataclasses.asdict(cfg)})
+
+    E, A = cfg.num_envs, agent.num_actions
+    # Env state is not checkpointed: a resumed run starts fresh episodes, from a seed of its own.
+    obs, _ = envs.reset(seed=cfg.seed + 1_000_003 * step)
+    zeros = np.zeros(E)
+    row = make_row(obs, zeros.astype(int), zeros, np.ones(E, bool), np.zeros(E, bool), A)
+    state, done_prev = agent.wm.rssm.initial(E, device), np.zeros(E, bool)
+    ep_ret, ep_len = np.zeros(E), np.zeros(E, int)
+    window = {"returns": [], "lengths": [], "losses": [], "updates": 0, "steps": 0, "t": time.time()}
+    upd_per_step = cfg.train_ratio / (cfg.batch_size * cfg.seq_len)
+    t_start, last_log, last_ckpt = time.time() - wall0, step, step
+    last_return = float("nan")
+    bar = None
+    if not cfg.quiet:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
+    try:
+        while step < cfg.steps:
+            replay.add(row)
+            t_obs = to_torch(row, agent.obs_space, device)
+            state, action = agent.act(state, t_obs["obs"], t_obs["action"], t_obs["is_first"],
+                                      random=step < cfg.prefill)
+            a_idx = action.argmax(-1).cpu().numpy()
+            obs, reward, term, trunc, _ = envs.step(a_idx)
+            first = done_prev  # NEXT_STEP autoreset: after a done step the env returns a reset obs
+            row = make_row(obs, a_idx, reward, first, term, A)
+            ep_ret, ep_len = np.where(first, 0.0, ep_ret + reward), np.where(first, 0, ep_len + 1)
+            done_prev = term | trunc
+            window["returns"] += ep_ret[done_prev].tolist()
+            recent = (recent + ep_ret[done_prev].tolist())[-20:]  # the last 20 episode returns
+            window["lengths"] += ep_len[done_prev].tolist()
+            episodes += int(done_prev.sum())
+            step += E
+            window["steps"] += E
+
+            if step >= cfg.prefill:
+                credit += E * upd_per_step
+                while credit >= 1.0:
+                    batch = to_torch(replay.sample(cfg.batch_size, cfg.seq_len), agent.obs_space, device)
+                    window["losses"].append(agent.update(batch))
+                    updates, credit, window["updates"] = updates + 1, credit - 1.0, window["updates"] + 1
+
+            if step - last_log >= cfg.log_every or step >= cfg.steps:
+                last_return = log_row(csv_path, window, step, updates, episodes, t_start, last_return, recent)
+                last_log = step
+                if bar is not None:
+                    bar.set_postfix(ret=f"{last_return:.1f}", avg20=f"{np.mean(recent) if recent else 0:.1f}",
+                                    ups=updates)
+            if bar is not None:
+                bar.update(E)
+            if step - last_ckpt >= cfg.ckpt_every:
+                checkpoint()
+                last_ckpt = step
+    except FloatingPointError as e:  # keep the last good checkpoint, name the step
+        raise FloatingPointError(f"NaN/inf at env step {step}, update {updates}: {e}; "
+                                 f"last good checkpoint kept at {ckpt_path}") from None
+    finally:
+        if bar is not None:
+            bar.close()
+        envs.close()
+    checkpoint()
+    wall = time.time() - t_start
+    if cfg.plots:
+        plot_returns(csv_path, os.path.join(run_dir, "returns.png"), cfg.env)
+        plot_open_loop(agent, cfg, os.path.join(run_dir, "open_loop.png"))
+    return {"run_dir": run_dir, "env_steps": step, "updates": updates, "episodes": episodes,
+            "last_return": last_return, "wall_s": wall}
+
+
+def load_checkpoint(path: str, agent: Agent, replay: Replay, rng: np.random.Generator) -> tuple:
+    """Restore modules, optimisers, replay and RNGs in place.
+    -> (step, updates, credit, episodes, wall, last 20 episode returns)."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"--resume: no checkpoint at {path}")
+    ck = torch.load(path, map_location="cpu", weights_only=False)  # load_state_dict moves tensors to the device
+    for k, m in agent.modules().items():
+        m.load_state_dict(ck[k])
+    replay.load_state_dict(ck["replay"])
+    rng.bit_generator.state = ck["np_rng"]
+    torch.set_rng_state(ck["torch_rng"])
+    return ck["step"], ck["updates"], ck["credit"], ck["episodes"], ck["wall"], ck["recent"]
+
+
+def keep_csv_rows(path: str, max_step: int) -> None:
+    """On resume, drop metrics rows logged after the checkpoint (they will be logged again)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows([rows[0]] + [r for r in rows[1:] if int(r[0]) <= max_step])
+
+
+def log_row(path: str, window: dict, step: int, updates: int, episodes: int, t_start: float,
+            last_return: float, recent: list) -> float:
+    """Append one metrics.csv row (means over the log window) and reset the window. -> mean return."""
+    now = time.time()
+    dt = max(now - window["t"], 1e-9)
+    ret = float(np.mean(window["returns"])) if window["returns"] else last_return
+    losses = {k: float(np.mean([l[k] for l in window["losses"]])) for k in window["losses"][0]} \
+        if window["losses"] else {}
+    row = {"env_step": step, "updates": updates, "episodes": episodes, "episode_return": ret,
+           "return_avg20": float(np.mean(recent)) if recent else float("nan"),
+           "episode_length": float(np.mean(window["lengths"])) if window["lengths"] else float("nan"),
+           **losses, "sps": window["steps"] / dt, "ups": window["updates"] / dt, "wall": now - t_start}
+    with open(path, "a", newline="") as f:
+        csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row.get(k), float) else row.get(k, "")
+                                for k in METRIC_FIELDS])
+    window.update(returns=[], lengths=[], losses=[], updates=0, steps=0, t=now)
+    return ret
+
+
+# -- evaluation and plots --------------------------------------------------------------------------
+@torch.no_grad()
+def collect_episode(agent: Agent, cfg: Config, seed: int, max_len: int) -> dict:
+    """A held-out sequence (fresh env, seed not used in training) with the current policy.
+
+    -> replay-layout rows {'obs/<key>': (L, ...), 'action': (L, A), ...} as numpy arrays."""
+    env = gym.vector.SyncVectorEnv([lambda: make_env(cfg.env, cfg.task)])
+    obs, _ = env.reset(seed=seed)
+    A, no = agent.num_actions, np.zeros(1, bool)
+    state, rows = agent.wm.rssm.initial(1, agent.device), []
+    row = make_row(obs, np.zeros(1, int), np.zeros(1), np.ones(1, bool), no, A)
+    for _ in range(max_len):
+        rows.append(row)
+        t = to_torch(row, agent.obs_space, agent.device)
+        state, action = agent.act(state, t["obs"], t["action"], t["is_first"])
+        a_idx = action.argmax(-1).cpu().numpy()
+        obs, reward, term, trunc, _ = env.step(a_idx)
+        row = make_row(obs, a_idx, reward, no, term, A)
+        if term[0] or trunc[0]:
+            break
+    env.close()
+    return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+
+
+@torch.no_grad()
+def open_loop_prediction(wm: WorldModel, seq: dict, obs_space: gym.Space, context: int) -> dict:
+    """Observe the first `context` steps, then roll the prior with the real actions (no observations)
+    and decode. seq: {'obs/<key>': (L, ...), 'action': (L, A), 'is_first': (L,)} ->
+    {key: (L - context, ...) predictions} for steps context..L-1."""
+    t = to_torch({k: v[None] for k, v in seq.items()}, obs_space, next(wm.parameters()).device)
+    states, _, _ = wm.rssm.observe(wm.encoder({k: v[:, :context] for k, v in t["obs"].items()}),
+                                   t["action"][:, :context], t["is_first"][:, :context])
+    state, feats = {k: v[:, -1] for k, v in states.items()}, []
+    for i in range(context, t["action"].shape[1]):
+        state, _ = wm.rssm.img_step(state, t["action"][:, i])
+        feats.append(wm.rssm.feat(state))
+    if not feats:
+        return {}
+    pred = wm.decoder.predict(torch.stack(feats, 1))  # {key: (1, L - context, ...)}
+    return {k: v[0].cpu().numpy() for k, v in pred.items()}
+
+
+def plot_returns(csv_path: str, png_path: str, title: str) -> None:
+    """Episode return (mean over each log window) against env steps."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    with open(csv_path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["episode_return"] not in ("", "nan")]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([int(r["env_step"]) for r in rows], [float(r["episode_return"]) for r in rows])
+    ax.set(xlabel="env steps", ylabel="episode return", title=f"dreamer_lite on {title}")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=100)
+    plt.close(fig)
+
+
+def plot_open_loop(agent: Agent, cfg: Config, png_path: str, max_len: int = 100) -> None:
+    """Decoded open-loop imagination against reality on a held-out episode: one panel per vector
+    dimension (first 8), a truth/prediction frame pair per image key, per-step accuracy per id key."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    seq = collect_episode(agent, cfg, seed=cfg.seed + 10_000, max_len=max_len)
+    ctx = min(cfg.open_loop_context, len(seq["is_first"]) - 1)
+    pred = open_loop_prediction(agent.wm, seq, agent.obs_space, ctx)
+    panels = []
+    for key, sp in space_dict(agent.obs_space).items():
+        kind = obs_kind(sp)
+        if kind == "vector":
+            panels += [(key, kind, i) for i in range(min(8, int(np.prod(sp.shape))))]
+        else:
+            panels.append((key, kind, 0))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7, 1.8 * len(panels)), squeeze=False)
+    steps = np.arange(len(seq["is_first"]))
+    for ax, (key, kind, i) in zip(axes[:, 0], panels):
+        truth = seq[f"obs/{key}"]
+        if kind == "vector":
+            ax.plot(steps, truth.reshape(len(steps), -1)[:, i], "k", label="real")
+            if key in pred:
+                ax.plot(steps[ctx:], pred[key].reshape(len(pred[key]), -1)[:, i], "r--", label="imagined")
+            ax.axvline(ctx - 0.5, color="gray", lw=0.8)
+            ax.set_ylabel(f"{key}[{i}]")
+            if i == 0:
+                ax.legend(loc="upper right", fontsize=7)
+        elif kind == "ids" and key in pred:
+            acc = (pred[key].reshape(len(pred[key]), -1) == truth[ctx:].reshape(len(pred[key]), -1)).mean(-1)
+            ax.plot(steps[ctx:], acc, "r")
+            ax.set(ylabel=f"{key} acc", ylim=(0, 1.05))
+            ax.axvline(ctx - 0.5, color="gray", lw=0.8)
+        elif kind == "image" and key in pred:
+            last = len(steps) - 1
+            ax.imshow(np.concatenate([truth[last], pred[key][-1].astype(np.uint8)], 1))
+            ax.set(title=f"{key} at step {last}: real | imagined", xticks=[], yticks=[])
+    axes[-1, 0].set_xlabel(f"step (observed until the grey line, then open-loop with real actions)")
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=90)
+    plt.close(fig)
+
+
+# -- main ------------------------------------------------------------------------------------------
+def main(argv=None) -> None:
+    cfg = parse_config(argv)
+    try:
+        summary = train(cfg)
+    except (ValueError, FileNotFoundError, FloatingPointError) as e:
+        raise SystemExit(f"error: {e}")
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

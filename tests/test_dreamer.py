@@ -1,0 +1,374 @@
+"""Tests for dreamer_lite.py: the DreamerV3 pieces (symlog, two-hot, free bits, λ-returns, return
+normalisation), the world model learning on CartPole, the Dict-observation path on a fake env, and the
+run outputs (files, resume, determinism, clear errors)."""
+import csv
+import dataclasses
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import dreamer_lite as dl
+
+torch.set_num_threads(1)
+
+
+def tiny(**kw) -> dl.Config:
+    """A config small enough for a few-second run."""
+    base = dict(deter=32, units=32, groups=4, classes=4, batch_size=4, seq_len=8, prefill=64, train_ratio=16,
+                horizon=5, log_every=50, ckpt_every=10_000, quiet=True, open_loop_context=3)
+    return dl.Config(**{**base, **kw})
+
+
+def read_metrics(run_dir: str) -> list:
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# -- symlog and two-hot ----------------------------------------------------------------------------
+def test_symlog_symexp_inverse():
+    x = torch.cat([torch.linspace(-20, 20, 1001), torch.linspace(-1e-3, 1e-3, 11)]).double()  # symlog space
+    assert torch.allclose(dl.symlog(dl.symexp(x)), x, rtol=1e-9, atol=1e-9)
+    y = torch.cat([torch.linspace(-1e4, 1e4, 1001), torch.zeros(1)]).double()
+    assert torch.allclose(dl.symexp(dl.symlog(y)), y, rtol=1e-9, atol=1e-6)
+    assert dl.symlog(torch.tensor(0.0)) == 0 and dl.symlog(torch.tensor(-5.0)) < 0
+
+
+def test_twohot_roundtrip_and_two_nearest_bins():
+    tw = dl.TwoHot(255, -20.0, 20.0)
+    y = torch.cat([torch.tensor([0.0, 1.0, -1.0, 1e3, -1e5, 3.7, 1e8]), torch.randn(200) * 50])
+    w = tw.encode(y)  # (N, 255)
+    assert w.shape == (len(y), 255)
+    assert torch.allclose(w.sum(-1), torch.ones(len(y)), atol=1e-6)
+    assert torch.allclose(tw.decode(w), y, rtol=1e-4, atol=1e-4)
+    x = dl.symlog(y)
+    for i in range(len(y)):
+        nz = torch.nonzero(w[i]).flatten()
+        assert 1 <= len(nz) <= 2 and (len(nz) == 1 or nz[1] == nz[0] + 1)  # one bin, or two adjacent bins
+        assert tw.bins[nz[0]] <= x[i] + 1e-6 and x[i] - 1e-6 <= tw.bins[nz[-1]] + 40 / 254  # they bracket x
+        assert (tw.bins[nz] - x[i]).abs().max() <= 40 / 254 + 1e-5  # and are the nearest ones
+    # the loss is the cross-entropy: lowest for logits putting the mass on the target's bins
+    good = torch.log(w[:1] + 1e-9)
+    assert tw.loss(good, y[:1]) < tw.loss(torch.zeros(1, 255), y[:1])
+
+
+def test_straight_through_sample_is_onehot_with_gradient():
+    logits = torch.randn(6, 5, requires_grad=True)
+    probs = dl.categorical_probs(logits, 0.01)
+    assert probs.min() >= 0.01 / 5 - 1e-7  # 1% unimix floor
+    z = dl.sample_onehot(probs)
+    assert torch.allclose(z.detach(), torch.nn.functional.one_hot(z.detach().argmax(-1), 5).float(), atol=1e-6)
+    (z * torch.randn(6, 5)).sum().backward()
+    assert logits.grad.abs().sum() > 0  # straight-through: the gradient reaches the logits
+
+
+# -- KL balancing with free bits (RWM Eq. 4-5) ----------------------------------------------------
+def test_free_bits_constant_below_one_nat_and_stop_gradients():
+    groups, classes = 4, 8
+    post = torch.randn(3, groups * classes, requires_grad=True)
+    prior = (post.detach() + 0.01 * torch.randn(3, groups * classes)).requires_grad_(True)  # KL << 1
+    l_dyn, l_rep = dl.kl_losses(post, prior, groups, 0.01, 1.0)
+    assert torch.allclose(l_dyn, torch.ones(3)) and torch.allclose(l_rep, torch.ones(3))
+    (l_dyn + l_rep).sum().backward()
+    assert post.grad.abs().max() == 0 and prior.grad.abs().max() == 0  # zero gradient below free bits
+
+    post = (3 * torch.randn(3, groups * classes)).requires_grad_(True)
+    prior = (3 * torch.randn(3, groups * classes)).requires_grad_(True)  # KL >> 1
+    l_dyn, l_rep = dl.kl_losses(post, prior, groups, 0.01, 1.0)
+    assert (l_dyn > 1).all() and torch.allclose(l_dyn, l_rep)  # same value, different gradients
+    l_dyn.sum().backward()
+    assert post.grad is None or post.grad.abs().max() == 0  # L_dyn: sg(q), trains only the prior
+    assert prior.grad.abs().max() > 0
+    prior.grad = None
+    l_rep.sum().backward()
+    assert post.grad.abs().max() > 0  # L_rep: sg(p), trains only the posterior
+    assert prior.grad is None or prior.grad.abs().max() == 0
+
+
+# -- actor-critic pieces ---------------------------------------------------------------------------
+def test_return_norm_tracks_percentile_range():
+    torch.manual_seed(0)
+    wide, narrow = dl.ReturnNorm(0.99), dl.ReturnNorm(0.99)
+    for _ in range(1500):
+        wide.update(5.0 + 10.0 * torch.randn(4096))
+        narrow.update(0.1 * torch.randn(4096))
+    assert abs(wide.scale().item() - 2 * 1.6449 * 10.0) < 0.03 * 32.9  # P95 - P5 of N(5, 10^2)
+    assert narrow.scale().item() == 1.0  # max(1, 0.33): small returns are not scaled up
+
+
+def test_lambda_returns_hand_computed():
+    gamma, lam = 0.9, 0.5
+    value = torch.tensor([[0.5], [1.0], [2.0], [4.0]])  # v_0..v_3
+    reward = torch.tensor([[1.0], [2.0], [3.0]])  # r_1..r_3
+    # terminal at step 3: R_2 = 3, R_1 = 2 + .9 (.5 * 2 + .5 * 3) = 4.25, R_0 = 1 + .9 (.5 * 1 + .5 * 4.25)
+    ret = dl.lambda_returns(reward, torch.tensor([[1.0], [1.0], [0.0]]), value, gamma, lam)
+    assert torch.allclose(ret[:, 0], torch.tensor([3.3625, 4.25, 3.0]))
+    # no terminal: R_2 = 3 + .9 * 4 = 6.6, R_1 = 2 + .9 (1 + 3.3) = 5.87, R_0 = 1 + .9 (.5 + 2.935)
+    ret = dl.lambda_returns(reward, torch.ones(3, 1), value, gamma, lam)
+    assert torch.allclose(ret[:, 0], torch.tensor([4.0915, 5.87, 6.6]))
+
+
+def test_actor_critic_losses_push_towards_better_action():
+    """A bandit in 'imagination': action 1 gets reward 1, action 0 gets 0; the REINFORCE update must
+    raise π(1) and the critic must move towards the return."""
+    torch.manual_seed(0)
+    F_, N, H = 8, 256, 1
+    actor, critic = dl.Actor(F_, 2, 16, 1), dl.Critic(F_, 16, 1)
+    slow, norm = dl.Critic(F_, 16, 1), dl.ReturnNorm()
+    opt = torch.optim.Adam([*actor.parameters(), *critic.parameters()], 1e-2)
+    feat = torch.randn(H + 1, N, F_)
+    p0 = actor.probs(feat[0])[:, 1].mean().item()
+    for _ in range(50):
+        action = actor.sample(feat[0])[None]  # (1, N, 2)
+        reward = action[..., 1]  # (1, N)
+        logp, ent = actor.logp_entropy(feat[:-1], action)
+        a_loss, c_loss, _ = dl.actor_critic_losses(feat, logp, ent, reward, torch.zeros(H, N), critic, slow, norm,
+                                                   slow_reg=0.0)  # no pull towards the (untrained) slow critic
+        opt.zero_grad()
+        (a_loss + c_loss).backward()
+        opt.step()
+    assert actor.probs(feat[0])[:, 1].mean().item() > max(0.9, p0 + 0.3)
+    assert 0.6 < critic.value(feat[0]).mean().item() < 1.1  # critic learnt the expected return (~1)
+
+
+def test_ema_update_moves_slow_towards_fast():
+    fast, slow = torch.nn.Linear(3, 3), torch.nn.Linear(3, 3)
+    before = slow.weight.detach().clone()
+    dl.ema_update(slow, fast, 0.02)
+    assert torch.allclose(slow.weight, 0.98 * before + 0.02 * fast.weight)
+
+
+# -- RSSM and replay -------------------------------------------------------------------------------
+def test_rssm_is_first_resets_state():
+    torch.manual_seed(0)
+    rssm = dl.RSSM(embed_dim=6, action_dim=2, deter=16, groups=4, classes=4, units=16)
+    B, T = 3, 5
+    embed, action = torch.randn(B, T, 6), torch.randn(B, T, 2)
+    first = torch.zeros(B, T)
+    first[:, 3] = 1
+    states, post, prior = rssm.observe(embed, action, first)
+    assert states["h"].shape == (B, T, 16) and states["z"].shape == (B, T, 16) and prior.shape == (B, T, 16)
+    embed2 = embed.clone()
+    embed2[:, :3] = torch.randn(B, 3, 6)  # a different history before the episode start
+    states2, post2, _ = rssm.observe(embed2, action, first)
+    assert torch.allclose(states["h"][:, 3], states2["h"][:, 3])  # h_3 forgets what came before
+    assert torch.allclose(post[:, 3], post2[:, 3])
+    assert not torch.allclose(states["h"][:, 2], states2["h"][:, 2])
+
+
+def test_replay_samples_contiguous_sequences_from_the_ring():
+    replay = dl.Replay(capacity=8, num_envs=2, rng=np.random.default_rng(0))
+    for i in range(11):  # rows 3..10 survive
+        replay.add({"x": np.array([i, 100 + i])})
+    seqs = replay.sample(64, 4)["x"]  # (64, 4)
+    assert seqs.shape == (64, 4)
+    assert (np.diff(seqs, axis=1) == 1).all()  # contiguous, never across the write pointer
+    assert (seqs % 100).min() >= 3 and (seqs % 100).max() <= 10
+    assert (seqs >= 100).any() and (seqs < 100).any()  # both env columns are drawn
+
+
+# -- world model on CartPole -----------------------------------------------------------------------
+def random_cartpole_batch(batch: int, length: int, seed: int = 0) -> dict:
+    """Replay rows from a random policy on CartPole, as the training loop stores them."""
+    env = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")])
+    rng = np.random.default_rng(seed)
+    replay = dl.Replay(10_000, 1, rng)
+    obs, _ = env.reset(seed=seed)
+    done = np.zeros(1, bool)
+    row = dl.make_row(obs, np.zeros(1, int), np.zeros(1), np.ones(1, bool), done, 2)
+    for _ in range(600):
+        replay.add(row)
+        a = rng.integers(0, 2, 1)
+        obs, r, term, trunc, _ = env.step(a)
+        row, done = dl.make_row(obs, a, r, done, term, 2), term | trunc
+    return replay.sample(batch, length)
+
+
+def test_world_model_loss_falls_on_fixed_cartpole_batch():
+    torch.manual_seed(0)
+    cfg = tiny(deter=32, units=32, groups=8, classes=8, wm_lr=1e-3)
+    space = gym.make("CartPole-v1").observation_space
+    agent = dl.Agent(space, 2, cfg, torch.device("cpu"))
+    batch = dl.to_torch(random_cartpole_batch(8, 24), space, "cpu")
+    assert batch["is_terminal"].sum() > 0  # the batch holds episode ends
+    history = []
+    for _ in range(200):
+        loss, parts, _ = agent.wm.loss(batch, cfg.free_nats, (1.0, 0.5, 0.1))
+        agent.opt_wm.zero_grad()
+        loss.backward()
+        agent.opt_wm.step()
+        history.append(parts)
+    first, last = history[0], history[-1]
+    assert last["wm"] < 0.5 * first["wm"]
+    assert last["dec"] < 0.5 * first["dec"] and last["rew"] < 0.5 * first["rew"] and last["con"] < first["con"]
+
+
+# -- Dict observations (fake VoxelMine-like env) ---------------------------------------------------
+class FakeDictEnv(gym.Env):
+    """A tiny Dict-observation env shaped like VoxelMine: a 3x3x3 cube of block ids (-1 = unknown),
+    a float vector, a Discrete facing, integer counts and a 16x16 RGB image. Reward 1 for action 2; ends
+    after 12 steps."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Dict({
+            "voxels": gym.spaces.Box(-1, 5, (3, 3, 3), np.int8),
+            "stats": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32),
+            "facing": gym.spaces.Discrete(4),
+            "inventory": gym.spaces.Box(0, 9999, (2,), np.int32),
+            "rgb": gym.spaces.Box(0, 255, (16, 16, 3), np.uint8)})
+        self.action_space = gym.spaces.Discrete(3)
+
+    def _obs(self):
+        vox = self.np_random.integers(-1, 6, (3, 3, 3)).astype(np.int8)
+        rgb = np.full((16, 16, 3), 20 * self.t, np.uint8)
+        return {"voxels": vox, "stats": np.array([self.t, 1.0, -2.0], np.float32), "facing": self.t % 4,
+                "inventory": np.array([self.t * 100, 0], np.int32), "rgb": rgb}
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        return self._obs(), float(action == 2), self.t >= 12, False, {}
+
+
+@pytest.fixture
+def fake_dict_env():
+    gym.register("FakeDict-v0", entry_point=FakeDictEnv)
+    yield "FakeDict-v0"
+    gym.registry.pop("FakeDict-v0", None)
+
+
+def test_dict_observations_encode_decode(fake_dict_env):
+    env = gym.make(fake_dict_env)
+    space = env.observation_space
+    assert {k: dl.obs_kind(s) for k, s in space.spaces.items()} == \
+        {"voxels": "ids", "stats": "vector", "facing": "ids", "inventory": "vector", "rgb": "image"}
+    cfg = tiny()
+    wm = dl.WorldModel.for_space(space, 3, cfg)
+    rows = [dl.make_row({k: np.asarray(v)[None] for k, v in env.reset(seed=i)[0].items()},
+                        np.zeros(1, int), np.zeros(1), np.ones(1, bool), np.zeros(1, bool), 3) for i in range(6)]
+    batch = dl.to_torch({k: np.stack([r[k] for r in rows], 1).repeat(2, 0) for k in rows[0]}, space, "cpu")  # (2, 6)
+    assert batch["obs"]["voxels"].dtype == torch.long and batch["obs"]["rgb"].shape == (2, 6, 16, 16, 3)
+    loss, parts, states = wm.loss(batch, 1.0, (1.0, 0.5, 0.1))
+    assert torch.isfinite(loss) and parts["dec"] > 0
+    loss.backward()
+    for name in ("voxels", "stats", "facing", "inventory", "rgb"):  # every branch gets a gradient
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in wm.encoder.nets[name].parameters())
+    pred = wm.decoder.predict(wm.rssm.feat(states))
+    assert pred["voxels"].shape == (2, 6, 3, 3, 3) and pred["voxels"].min() >= -1 and pred["voxels"].max() <= 5
+    assert pred["rgb"].shape == (2, 6, 16, 16, 3) and pred["stats"].shape == (2, 6, 3)
+
+
+def test_dict_env_end_to_end(fake_dict_env, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = dl.train(tiny(env=fake_dict_env, steps=150, name="dict"))
+    assert out["updates"] > 0 and out["episodes"] >= 10
+    for f in ("config.json", "metrics.csv", "checkpoint.pt", "returns.png", "open_loop.png"):
+        assert os.path.exists(os.path.join(out["run_dir"], f)), f
+
+
+# -- runs: outputs, resume, determinism, errors ----------------------------------------------------
+def test_end_to_end_outputs_and_resume(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = dl.train(tiny(steps=200, name="e2e"))
+    run_dir = out["run_dir"]
+    for f in ("config.json", "metrics.csv", "checkpoint.pt", "returns.png", "open_loop.png"):
+        assert os.path.exists(os.path.join(run_dir, f)), f
+    rows = read_metrics(run_dir)
+    assert [int(r["env_step"]) for r in rows] == [50, 100, 150, 200]
+    assert float(rows[-1]["wm"]) > 0 and int(rows[-1]["updates"]) == out["updates"] > 0
+    ck = torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=False)
+    assert ck["step"] == 200 and ck["replay"]["size"] == 200
+
+    out2 = dl.train(tiny(steps=300, name="e2e", resume=True))
+    rows = read_metrics(run_dir)
+    assert [int(r["env_step"]) for r in rows] == [50, 100, 150, 200, 250, 300]  # continued, no duplicates
+    assert out2["updates"] == out["updates"] + 50  # train ratio 16 / (4 * 8) = 1 update per 2 env steps
+    ck = torch.load(os.path.join(run_dir, "checkpoint.pt"), weights_only=False)
+    assert ck["step"] == 300 and ck["replay"]["size"] == 300 and len(ck["recent"]) == min(20, ck["episodes"]) > 0
+    assert float(rows[-1]["return_avg20"]) == pytest.approx(np.mean(ck["recent"]), rel=1e-4)
+
+
+def test_same_seed_same_metrics(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    runs = [dl.train(tiny(steps=150, seed=s, name=n, plots=False)) for s, n in ((3, "a"), (3, "b"), (4, "c"))]
+    a, b, c = (read_metrics(r["run_dir"]) for r in runs)
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in dl.TIMING_FIELDS} for r in rows]
+    assert strip(a) == strip(b)
+    assert strip(a) != strip(c)  # and the seed matters
+
+
+def test_continuous_actions_rejected(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match="Discrete actions only"):
+        dl.train(tiny(env="Pendulum-v1", steps=100))
+    with pytest.raises(SystemExit, match="Discrete actions only"):
+        dl.main(["--env", "Pendulum-v1", "--quiet"])
+
+
+def test_bad_config_rejected():
+    with pytest.raises(ValueError, match="prefill"):
+        dl.validate(tiny(prefill=4, seq_len=8))
+    with pytest.raises(ValueError, match="device"):
+        dl.pick_device("tpu")
+
+
+def test_nan_loss_stops_with_step_and_keeps_checkpoint(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    loss = dl.WorldModel.loss
+    monkeypatch.setattr(dl.WorldModel, "loss", lambda self, *a: (loss(self, *a)[0] * float("nan"), *loss(self, *a)[1:]))
+    with pytest.raises(FloatingPointError, match=r"env step 20[0-9], update 0: world model loss is nan"):
+        dl.train(tiny(steps=400, prefill=200, ckpt_every=100, name="nan"))
+    ck = torch.load(os.path.join("runs", "dreamer_lite", "nan", "checkpoint.pt"), weights_only=False)
+    assert ck["step"] == 200 and all(torch.isfinite(v).all() for v in ck["wm"].values())
+
+
+def test_cli_parses_every_config_field():
+    cfg = dl.parse_config(["--steps", "7", "--no-plots", "--train_ratio", "2.5", "--env", "X"])
+    assert (cfg.steps, cfg.plots, cfg.train_ratio, cfg.env) == (7, False, 2.5, "X")
+    helps = dl._field_help()
+    assert set(helps) == {f.name for f in dataclasses.fields(dl.Config)}  # every flag explained
+
+
+# -- slow learning check (python -m pytest tests/test_dreamer.py -m slow) --------------------------
+@pytest.mark.slow
+def test_slow_cartpole_learns_within_10k_steps(tmp_path, monkeypatch):
+    """The default agent beats a random policy (mean return ~22) by far within 10k env steps
+    (seed 0 logged a window mean of 125 at 5.5k steps; ~15 minutes on a shared 2-core CPU)."""
+    monkeypatch.chdir(tmp_path)
+    dl.train(dl.Config(env="CartPole-v1", steps=10_000, seed=0, threads=1, quiet=True, plots=False, name="s0"))
+    rows = read_metrics(os.path.join("runs", "dreamer_lite", "s0"))
+    assert max(float(r["episode_return"]) for r in rows if r["episode_return"] not in ("", "nan")) >= 100
+
+
+# -- benchmarks (python -m pytest tests/test_dreamer.py -m bench -s) --------------------------------
+@pytest.mark.bench
+def test_bench_throughput(tmp_path, monkeypatch):
+    """Env steps/s and updates/s at the default config (train ratio, model size), one thread, CartPole."""
+    monkeypatch.chdir(tmp_path)
+    cfg = dl.Config(steps=3_000, prefill=1_000, log_every=1_000, threads=1, quiet=True, plots=False, name="bench")
+    dl.train(cfg)
+    rows = read_metrics(os.path.join("runs", "dreamer_lite", "bench"))[1:]  # after prefill
+    sps = np.mean([float(r["sps"]) for r in rows])
+    ups = np.mean([float(r["ups"]) for r in rows])
+    print(f"\ndreamer_lite CartPole-v1, 1 thread, train_ratio {cfg.train_ratio}, B {cfg.batch_size} x T {cfg.seq_len}:"
+          f" {sps:.1f} env steps/s, {ups:.2f} updates/s ({1000 / ups:.0f} ms per update incl. acting)")
+    assert abs(ups / sps - cfg.train_ratio / (cfg.batch_size * cfg.seq_len)) < 0.05  # the train ratio is kept
+
+
+@pytest.mark.bench
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bench_cartpole_return_450_within_50k_steps(seed, tmp_path, monkeypatch):
+    """Issue target: mean return of 20 consecutive episodes >= 450 within 50,000 env steps (about an hour
+    per seed on 2 cores)."""
+    monkeypatch.chdir(tmp_path)
+    dl.train(dl.Config(env="CartPole-v1", steps=50_000, seed=seed, threads=1, quiet=True, name=f"s{seed}"))
+    rows = read_metrics(os.path.join("runs", "dreamer_lite", f"s{seed}"))
+    best = max(float(r["return_avg20"]) for r in rows if r["return_avg20"] not in ("", "nan"))
+    print(f"\nseed {seed}: best mean return over 20 episodes {best:.1f}, wall {float(rows[-1]['wall']):.0f} s")
+    assert best >= 450
