@@ -208,7 +208,7 @@ class Disagreement:
 def make_signal(world_model, cfg):
     """The curiosity signal of cfg.method for the world model θ_new."""
     if cfg.method == "gamma":
-        return gp.GammaProgress(world_model, cfg.gamma)
+        return gp.gamma_signal(world_model, cfg)
     if cfg.method == "delta":
         return DeltaProgress(world_model, cfg.delta)
     if cfg.method == "adversarial":

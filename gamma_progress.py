@@ -59,6 +59,7 @@ class Config:
     eps_start: float = arg(1.0, "ε-greedy: initial ε")
     eps_end: float = arg(0.05, "ε-greedy: final ε")
     eps_decay: float = arg(0.2, "ε-greedy: fraction of the run over which ε decays linearly")
+    reward_mask_weight: float = arg(1.0, "weight of the mask cross-entropy in the progress reward (1: the paper's L)")
     reward_norm: float = arg(1e-3, "divide rewards by their running RMS, an EMA of this rate per step (0: off)")
     prefill: int = arg(500, "random steps before the first update")
     eval_every: int = arg(1000, "steps between evaluations (validation loss, attention, checkpoint)")
@@ -199,21 +200,21 @@ class ComponentWorldModel(nn.Module):
         return (c[:, :, self.slot_idx].permute(2, 0, 1, 3, 4) * self.pos_scale,
                 m[:, :, self.slot_idx].permute(2, 0, 1, 3))
 
-    def loss(self, x, a):
+    def loss(self, x, a, ce_weight=1.0):
         """Section 5's L per component and window, (K, B): for the output window t' and the agents i of
-        I_k, Σ_t' Σ_i m_t',i ||ĉ_t',i - c_t',i||² + L_ce(m̂_t',i, m_t',i)."""
+        I_k, Σ_t' Σ_i m_t',i ||ĉ_t',i - c_t',i||² + L_ce(m̂_t',i, m_t',i) (ce_weight scales L_ce)."""
         pos, logit = self(x, a)
         c, m = self.targets(x)
-        return world_model_loss(pos, logit, c, m, self.slot_valid)
+        return world_model_loss(pos, logit, c, m, self.slot_valid, ce_weight)
 
 
-def world_model_loss(pos, logit, c, m, slot_valid):
+def world_model_loss(pos, logit, c, m, slot_valid, ce_weight=1.0):
     """Section 5: masked squared position error plus mask cross-entropy, summed over the output window
     and the group's agents. pos, c (K, B, τ_out, S, 2); logit, m (K, B, τ_out, S); slot_valid (K, S)
     marks real agents (padding contributes nothing). Returns (K, B)."""
     se = ((pos - c) ** 2).sum(-1) * m  # an unseen agent's position is not scored
     ce = F.binary_cross_entropy_with_logits(logit, m, reduction="none")
-    return ((se + ce) * slot_valid[:, None, None]).sum((2, 3))
+    return ((se + ce_weight * ce) * slot_valid[:, None, None]).sum((2, 3))
 
 
 # -- curiosity signal: γ-Progress (Eq. 4-6) -----------------------------------------------------------
@@ -229,14 +230,15 @@ class GammaProgress:
 
     trains_controller = True
 
-    def __init__(self, world_model, gamma=0.9995):
-        self.theta_new, self.gamma = world_model, gamma
+    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0):
+        self.theta_new, self.gamma, self.ce_weight = world_model, gamma, ce_weight
         self.theta_old = pickle.loads(pickle.dumps(world_model))  # θ_old starts at θ_new
         self.theta_old.requires_grad_(False)
 
     @torch.no_grad()
     def reward(self, x, a):
-        return (self.theta_old.loss(x, a) - self.theta_new.loss(x, a)).sum(0)  # Eq. 6: -c, summed over k
+        old, new = self.theta_old.loss(x, a, self.ce_weight), self.theta_new.loss(x, a, self.ce_weight)
+        return (old - new).sum(0)  # Eq. 6: -c, summed over k
 
     @torch.no_grad()
     def update(self, x, a, wm_loss):
@@ -354,7 +356,7 @@ def pick_device(name):
 
 
 def gamma_signal(world_model, cfg):
-    return GammaProgress(world_model, cfg.gamma)
+    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight)
 
 
 def train(cfg, make_signal=gamma_signal, method="gamma"):
@@ -519,8 +521,21 @@ def summarize(cfg, metrics, buf, env):
     out = {f"final_val_{b}": float(np.mean([m[f"val_{b}"] for m in last5])) for b in dict.fromkeys(env.quadrant_behaviors)}
     out.update({f"share_q{k}_{b}": float(np.mean(seen == k)) for k, b in enumerate(env.quadrant_behaviors)})
     out["animate_noise_ratio"] = metrics[-1]["animate_noise_ratio"]
+    out.update(gaze_habits(buf))
     out["steps_per_s"], out["steps_per_cpu_s"] = metrics[-1]["steps_per_s"], metrics[-1]["steps_per_cpu_s"]
     return out
+
+
+def gaze_habits(buf):
+    """How the controller looks at the animate quadrant 3: mean visit length (consecutive steps in view)
+    and which actions it takes while quadrant 3 is in view (stay, ±96° jumps)."""
+    seen, act = buf.seen[:buf.n + 1], buf.act[:buf.n]
+    in3 = np.concatenate([[0], (seen == 3).astype(int), [0]])
+    starts, ends = np.flatnonzero(np.diff(in3) == 1), np.flatnonzero(np.diff(in3) == -1)
+    a3 = act[seen[:buf.n] == 3]  # actions taken from an observation with quadrant 3 in view
+    return {"animate_visit_steps": float(np.mean(ends - starts)) if len(starts) else 0.0,
+            "animate_stay_frac": float(np.mean(a3 == 0)) if len(a3) else 0.0,
+            "animate_jump96_frac": float(np.mean(a3 >= 7)) if len(a3) else 0.0}
 
 
 def attention_differential(seen, window=500):

@@ -221,3 +221,14 @@ def test_reward_scale_divides_by_running_rms():
     big = gp.RewardScale(0.01).normalize(1000.0 * r)
     assert np.allclose(big, gp.RewardScale(0.01).normalize(r))  # scale-free
     assert np.array_equal(gp.RewardScale(0.0).normalize(r), r)  # off
+
+
+def test_gaze_habits():
+    buf = gp.Replay(8, envs.OBS_DIM, 6)
+    for a, seen in [(0, 3), (0, 3), (7, -1), (0, 2), (8, 3), (1, -1), (0, 3), (7, 3)]:
+        buf.add(np.zeros(envs.OBS_DIM), a, seen)
+    buf.seen[0] = 3  # obs 0..8 seen: 3 3 3 -1 2 3 -1 3 3 -> visits of 3, 1, 2 steps
+    h = gp.gaze_habits(buf)
+    assert h["animate_visit_steps"] == pytest.approx(2.0)
+    # actions taken from obs with quadrant 3 in view: obs 0, 1, 2, 5, 7 -> actions 0, 0, 7, 1, 7
+    assert h["animate_stay_frac"] == pytest.approx(2 / 5) and h["animate_jump96_frac"] == pytest.approx(2 / 5)
