@@ -80,11 +80,6 @@ class Area:
         """World point at radial offset r and tangential offset t from the centre."""
         return (self.c[0] + r * self.u[0] + t * self.w[0], self.c[1] + r * self.u[1] + t * self.w[1])
 
-    def clip(self, p):
-        """Clip a point to where an agent centre may be (inside the walls)."""
-        cx, cz = self.c
-        return (min(max(p[0], cx - INNER), cx + INNER), min(max(p[1], cz - INNER), cz + INNER))
-
 
 def _toward(p, q, step):
     """The point `step` metres from p towards q (q itself if closer)."""
@@ -618,7 +613,7 @@ class Renderer:
 
     def set_scene(self, aux, occluders):
         self.cache = {}
-        h, w = 0.15, 0.05  # fences: low walls around each area
+        h = 0.15  # fences: low walls around each area
         segs, cyls = [], [(p, AUX_R, AUX_H, (0.85, 0.55, 0.35)) for p in aux]
         for k in range(4):
             a = Area(k)
@@ -630,7 +625,7 @@ class Renderer:
         R = ROOM_HALF
         room = [(-R, -R), (R, -R), (R, R), (-R, R)]
         segs += [(room[i], room[(i + 1) % 4], 2.5, (0.8, 0.82, 0.9)) for i in range(4)]
-        self.segs, self.cyls, self.aux, self.occluders, self.fence_h = segs, cyls, aux, occluders, w
+        self.segs, self.cyls, self.aux, self.occluders = segs, cyls, aux, occluders
         self.map_static = None
 
     def _static(self, gaze_deg):
