@@ -131,7 +131,7 @@ class RND:
             for p in self.target.parameters():
                 p.copy_(torch.randn(p.shape, generator=g) / np.sqrt(p.shape[-1]))
         self.target.requires_grad_(False)
-        self.opt = torch.optim.Adam(self.predictor.parameters(), lr=lr)
+        self.opt = gp.adam(self.predictor.parameters(), lr)
         self.obs_rms, self.ret_rms, self.ret, self.discount = RunningMeanStd(obs_dim), RunningMeanStd(), 0.0, discount
 
     def _norm(self, obs):  # (B, D)
@@ -178,7 +178,7 @@ class Disagreement:
 
     def __init__(self, make_model, n=3, lr=1e-3, seed=0):
         self.members = [make_model() for _ in range(n)]  # independent initialisations
-        self.opts = [torch.optim.Adam(m.parameters(), lr=lr) for m in self.members]
+        self.opts = [gp.adam(m.parameters(), lr) for m in self.members]
         self.gen = torch.Generator().manual_seed(seed + 2)
 
     @torch.no_grad()

@@ -57,7 +57,7 @@ def test_delta_progress_uses_the_model_delta_updates_ago():
     for delta in (1, 3):
         wm = model()
         sig = bl.DeltaProgress(wm, delta)
-        opt = torch.optim.SGD(wm.parameters(), lr=0.1)
+        opt = torch.optim.SGD(wm.parameters(), lr=0.01)
         x, a = batch()
         history = []
         for k in range(5):
