@@ -44,6 +44,7 @@ class Config:
     steps: int = arg(20_000, "environment steps")
     seed: int = arg(0, "seeds numpy, torch and the env")
     gamma: float = arg(0.9995, "Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new after every world-model update")
+    gamma_fast: float = arg(0.0, "not in the paper: reward against θ_fast, an EMA of θ_new at this rate (0: θ_new)")
     tau_in: int = arg(4, "world-model input window τ_in (steps)")
     tau_out: int = arg(2, "world-model output window τ_out (steps)")
     hidden: int = arg(64, "LSTM and MLP width of each component network")
@@ -85,7 +86,7 @@ def check(cfg):
                 (("steps", 1), ("tau_in", 1), ("tau_out", 1), ("hidden", 1), ("batch", 1), ("update_every", 1),
                  ("updates", 1), ("q_hidden", 1), ("target_every", 1), ("eval_every", 1), ("val_episodes", 1),
                  ("threads", 1), ("buffer", 0), ("prefill", 0)) if getattr(cfg, k) < lo]
-    problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "eps_start", "eps_end", "eps_decay", "q_discount")
+    problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "gamma_fast", "eps_start", "eps_end", "eps_decay", "q_discount")
                  if not 0.0 <= getattr(cfg, k) <= 1.0]
     if cfg.val_len < cfg.tau_in + cfg.tau_out:
         problems.append("--val-len must be >= tau_in + tau_out")
@@ -226,31 +227,48 @@ class GammaProgress:
     update of Eq. 5 after every world-model update; the controller's cost is
     c = L(θ_new) - L(θ_old) on the latest window (Eq. 6), so its reward is L(θ_old) - L(θ_new).
 
+    gamma_fast > 0 (not in the paper; DESIGN's "fast and slow EMA" remedy): the reward compares θ_old
+    with θ_fast, a second EMA of θ_new at rate gamma_fast, which removes θ_new's step-to-step noise.
     reward(x, a): x (B, W, D), a (B, W - 1) windows -> (B,) rewards. update(...): after each θ_new step.
     """
 
     trains_controller = True
 
-    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0):
-        self.theta_new, self.gamma, self.ce_weight = world_model, gamma, ce_weight
-        self.theta_old = pickle.loads(pickle.dumps(world_model))  # θ_old starts at θ_new
-        self.theta_old.requires_grad_(False)
+    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0):
+        self.theta_new, self.gamma, self.ce_weight, self.gamma_fast = world_model, gamma, ce_weight, gamma_fast
+        self.theta_old = frozen_copy(world_model)  # θ_old starts at θ_new
+        self.theta_fast = frozen_copy(world_model) if gamma_fast else world_model
 
     @torch.no_grad()
     def reward(self, x, a):
-        old, new = self.theta_old.loss(x, a, self.ce_weight), self.theta_new.loss(x, a, self.ce_weight)
+        old, new = self.theta_old.loss(x, a, self.ce_weight), self.theta_fast.loss(x, a, self.ce_weight)
         return (old - new).sum(0)  # Eq. 6: -c, summed over k
 
     @torch.no_grad()
     def update(self, x, a, wm_loss):
-        for p_old, p_new in zip(self.theta_old.parameters(), self.theta_new.parameters()):
-            p_old.mul_(self.gamma).add_(p_new, alpha=1 - self.gamma)  # Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new
+        ema(self.theta_old, self.theta_new, self.gamma)  # Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new
+        if self.gamma_fast:
+            ema(self.theta_fast, self.theta_new, self.gamma_fast)
 
     def state_dict(self):
-        return {"theta_old": self.theta_old.state_dict()}
+        fast = {"theta_fast": self.theta_fast.state_dict()} if self.gamma_fast else {}
+        return {"theta_old": self.theta_old.state_dict(), **fast}
 
     def load_state_dict(self, state):
         self.theta_old.load_state_dict(state["theta_old"])
+        if self.gamma_fast:
+            self.theta_fast.load_state_dict(state["theta_fast"])
+
+
+def frozen_copy(model):
+    copy = pickle.loads(pickle.dumps(model))
+    return copy.requires_grad_(False)
+
+
+@torch.no_grad()
+def ema(slow, fast, gamma):
+    for p_slow, p_fast in zip(slow.parameters(), fast.parameters()):
+        p_slow.mul_(gamma).add_(p_fast, alpha=1 - gamma)
 
 
 # -- controller (DQN, Section 5) ----------------------------------------------------------------------
@@ -362,7 +380,7 @@ def adam(params, lr):
 
 
 def gamma_signal(world_model, cfg):
-    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight)
+    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.gamma_fast)
 
 
 def train(cfg, make_signal=gamma_signal, method="gamma"):

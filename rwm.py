@@ -8,6 +8,7 @@ Coordinates: Y up. The ROI grid map is a cube of S x S x S cells indexed [x, y, 
 feet cell at its centre (c, c, c), c = S // 2; the agent is two cells tall (feet, head), as Eq. 6
 assumes.
 """
+import collections
 import dataclasses
 import functools
 
@@ -404,8 +405,9 @@ class EmbodiedGraphConstructor:
         self.roi.reset()
         self.reachable = np.zeros((self.cfg.S,) * 3, bool)
 
-    def update(self, local_cube, agent_pos):
-        """Fuse local_cube (n, n, n) block ids around agent_pos (3,) world feet cell; return G^t."""
+    def fuse(self, local_cube, agent_pos):
+        """History fusion, every step: fuse local_cube (n, n, n) block ids around agent_pos (3,)
+        world feet cell into the ROI map and grow S_t (Eq. 6-7). Cheap; graph() builds G^t."""
         cfg, c = self.cfg, self.cfg.S // 2
         delta = self.roi.update(local_cube, agent_pos)
         prev = shift(self.reachable, -delta, False)  # S_{t-1} in the re-centred frame
@@ -415,12 +417,21 @@ class EmbodiedGraphConstructor:
         seed = prev & self.walk
         seed[c, c, c] = True  # the agent's own cell
         self.reachable = reachable(seed, self.walk, m["air"], cfg.T, cfg.step_moves)  # Eq. 7
+        self.hazard = self.is_hazard[self.roi.grid]
+
+    def graph(self):
+        """Rule-based graph construction on the fused map: frontier, dig band, nodes -> G^t."""
+        m = self.masks
         self.frontier = frontier_mask(m["solid"], self.reachable)           # Eq. 8
         self.digband = digband_mask(self.reachable, m["dig"])               # Eq. 9
-        self.hazard = self.is_hazard[self.roi.grid]
         nodes = graph_nodes(self.frontier, self.digband, self.reachable, m["unknown"],
-                            self.hazard, cfg)                               # Eq. 10
-        return assemble_graph(nodes, self.roi.origin, cfg)
+                            self.hazard, self.cfg)                          # Eq. 10
+        return assemble_graph(nodes, self.roi.origin, self.cfg)
+
+    def update(self, local_cube, agent_pos):
+        """fuse() then graph(): returns G^t."""
+        self.fuse(local_cube, agent_pos)
+        return self.graph()
 
 
 # -- graph-guided macro-action generator (3.1.2, Eq. 11) --------------------------------------------
@@ -485,3 +496,387 @@ def generate_macro_actions(graph, cfg):
                         sector=take(graph.sector, -1), band=take(graph.band, -1),
                         target=take(graph.target, 0), score=take(s.astype(np.float32), -np.inf),
                         attrs=take(attrs.astype(np.float32), 0.0))
+
+
+@dataclasses.dataclass(frozen=True)
+class Macro:
+    """One macro-action handed to the low level (3.1.2: an interaction agent -> node)."""
+    type: int       # FRONTIER (walk to it), DIGBAND (dig into it) or ORE (dig it out, executor-made)
+    target: tuple   # (x, y, z) world cell: walkable cell (frontier) or diggable block (digband, ore)
+    band: int       # 0 below, 1 level, 2 above: the dig direction of a digband macro
+
+
+ORE = 3  # macro type the executor makes itself for a visible ore (not a graph node type)
+
+
+def macro_of(macros, slot):
+    """Macro of one slot of a MacroActions."""
+    return Macro(int(macros.type[slot]), tuple(int(v) for v in macros.target[slot]),
+                 int(macros.band[slot]))
+
+
+# -- low-level behaviour model (3.2) ---------------------------------------------------------------
+# Interface of a low level (3.2: "any of the existing policy models", plug-and-play):
+#   reset()                      new episode
+#   act(obs, macro) -> (a, done) obs: the env observation (dense, primitive level); macro: Macro.
+#                                Returns a primitive action a (int) to take now, or done=True (then a
+#                                is None) when the macro has ended: arrived, dug through, blocked,
+#                                unsafe or out of step budget. A learned low level (e.g. a
+#                                dreamer_lite agent conditioned on the macro) only needs these two.
+# PathExecutor below is the default, a planner on the constructor's fused map (VoxelMine actions).
+from envs import (A_DIG_DOWN, A_DIG_F, A_DIG_FH, A_DIG_UP, A_FORWARD, A_LEFT, A_RIGHT, A_UP,  # noqa: E402
+                  DIAMOND, FACING_DIRS, GOLD, IRON, LAVA)
+
+_WANT = ((DIAMOND, 4), (GOLD, 3), (IRON, 2))  # ores the executor digs out when seen: (id, inv slot)
+# move kinds of the walk graph (the same moves as Eq. 7 with step_moves): flat, step up, step down
+MOVES = tuple((dx, dy, dz) for dy in (0, 1, -1) for dx, dz in H4)
+# block offsets (from the feet cell) a dig action reaches: front feet/head, under the feet, above the head
+DIG_REACH = tuple((dx, dy, dz) for dy in (0, 1) for dx, dz in H4) + ((0, -1, 0), (0, 2, 0))
+
+
+def path_field(goal, walk, clear, start, max_iter=96):
+    """Reverse BFS over walk moves: moves from every cell to the nearest goal cell, vectorised.
+
+    goal, walk, clear (S, S, S) bool: goal cells, walkable cells (Eq. 6), walkable cells with head
+    room for a step (air at y + 2); start (3,) ROI cell. A flat move needs walk at both ends, a step
+    up clear at the lower start, a step down clear at the lower end (the moves of Eq. 7). Stops once
+    start is reached (all cells nearer the goal are then final). Returns dist (S, S, S) float32,
+    inf where not reached."""
+    dist = np.full(goal.shape, np.inf, np.float32)
+    F = goal & walk
+    seen = F.copy()
+    dist[F] = 0
+    for k in range(1, max_iter + 1):
+        if not F.any() or seen[tuple(start)]:
+            break
+        to_walk = np.zeros_like(F)   # predecessors that must be walkable: flat or step down
+        to_clear = np.zeros_like(F)  # predecessors that must be clear: step up
+        Fc = F & clear
+        for dx, dz in H4:  # out[p] |= a[p + m]  <=>  shift by -m
+            _or_shifted(to_walk, F, (-dx, 0, -dz))
+            _or_shifted(to_walk, Fc, (-dx, 1, -dz))    # p -> p + (dx, -1, dz), a step down
+            _or_shifted(to_clear, F, (-dx, -1, -dz))   # p -> p + (dx, 1, dz), a step up
+        F = ((walk & to_walk) | (clear & to_clear)) & ~seen
+        seen |= F
+        dist[F] = k
+    return dist
+
+
+class PathExecutor:
+    """Default low-level behaviour model (3.2): BFS path planning and digging on the fused map.
+
+    constructor: the EmbodiedGraphConstructor the caller fuses every observation into (its ROI
+    map is read here, before each act()). Frontier macro: walk the BFS-shortest path (path_field)
+    to the target cell; done on arrival. Digband macro: walk to a cell next to the target block,
+    dig it, then dig `dig_len` steps on in the band's direction: below -> staircase down (dig the
+    floor, tunnel one forward), level -> 2-high tunnel, above -> staircase up (dig above the head,
+    pillar up on a block from the inventory, tunnel one forward); done when dug through. Ore
+    reflex (paper silent; the low level sees dense observations): a known iron/gold/diamond not yet
+    in the inventory within `ore_reach` cells is dug out first, and then the macro ends.
+    Safety: never steps into known lava (walkable cells are air) and never digs a block with known
+    lava among its 6 neighbours. Every macro has a step budget.
+    """
+
+    def __init__(self, constructor, dig_len=4, ore_reach=4, budget=160):
+        self.con, self.dig_len, self.ore_reach, self.budget = constructor, dig_len, ore_reach, budget
+        self.reset()
+
+    def reset(self):
+        self.macro, self.goal, self.field = None, None, None
+        self.bad_ores = set()  # ore cells found unreachable or unsafe this episode
+        self.outcome = None    # why the last macro ended: arrived, dug, blocked, unsafe, budget
+
+    # -- map views (ROI frame; agent feet at (c, c, c) after fuse) ---------------------------------
+    def _views(self, obs):
+        con = self.con
+        self.o = con.roi.origin                              # (3,) world cell of ROI (0, 0, 0)
+        self.c = np.full(3, con.cfg.S // 2)
+        self.grid, self.m, self.walk = con.roi.grid, con.masks, con.walk
+        self.clear = self.walk & shift(self.m["air"], (0, -2, 0), False)
+        self.lava = self.grid == LAVA
+        self.f = int(obs["facing"])
+        self.inv = obs["inventory"]
+
+    def _inside(self, roi):
+        return bool((roi >= 0).all() and (roi < self.walk.shape[0]).all())
+
+    def _at(self, a, roi):
+        """a[roi] (a bool (S, S, S)) with cells beyond the ROI reading False."""
+        return bool(a[tuple(roi)]) if self._inside(roi) else False
+
+    def _diggable(self, roi):
+        """Safe to dig: a diggable block without known lava among its 6 neighbours."""
+        if not self._at(self.m["dig"], roi):
+            return False
+        return not any(self._at(self.lava, roi + np.array(d)) for d in
+                       ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)))
+
+    def _turn(self, fdir):
+        return A_RIGHT if (fdir - self.f) % 4 in (1, 2) else A_LEFT
+
+    # -- one macro ----------------------------------------------------------------------------------
+    def _start(self, macro, obs):
+        self.macro, self.steps, self.phase, self.outcome = macro, 0, "walk", None
+        self._set_goal(macro)
+
+    def _set_goal(self, goal):
+        """goal: Macro. Sets the goal cells of the walk (ROI frame) and drops the path field."""
+        self.goal, self.field, self.stairs, self.pos_stair = goal, None, 0, None
+
+    def _stand_mask(self):
+        """(S, S, S) bool, current ROI frame: the cells to walk to. Frontier: the target cell;
+        digband / ore: walkable cells from which a dig action reaches the target (DIG_REACH)."""
+        t = np.asarray(self.goal.target) - self.o
+        stand = np.zeros_like(self.walk)
+        for d in ((0, 0, 0),) if self.goal.type == FRONTIER else DIG_REACH:
+            s = t - np.array(d)
+            if self._inside(s):
+                stand[tuple(s)] = True
+        return stand & self.walk
+
+    def _walk_action(self):
+        """Next primitive action on the BFS-shortest path to self.stand, or None if none."""
+        p = self.c
+        for attempt in range(2):
+            if self.field is None:
+                self.field, self.field_o = path_field(self._stand_mask(), self.walk, self.clear, p), self.o
+            q0 = p + self.o - self.field_o          # agent cell in the field's frame
+            d = self.field[tuple(q0)] if self._inside(q0) else np.inf
+            if np.isfinite(d):
+                for m in MOVES:
+                    q = q0 + np.array(m)
+                    if not self._inside(q) or self.field[tuple(q)] != d - 1:
+                        continue
+                    dst = p + np.array(m)
+                    ok = {0: self._at(self.walk, p) and self._at(self.walk, dst),
+                          1: self._at(self.clear, p) and self._at(self.walk, dst),
+                          -1: self._at(self.walk, p) and self._at(self.clear, dst)}[m[1]]
+                    if ok:
+                        fdir = FACING_DIRS.index((m[0], m[2]))
+                        return A_FORWARD if self.f == fdir else self._turn(fdir)
+            self.field = None  # stale (the map changed or the agent slipped): replan once
+        return None
+
+    def _dig_at(self, roi):
+        """Primitive action that digs ROI cell roi from the agent's cell, turning first."""
+        d = roi - self.c
+        if d[0] == 0 and d[2] == 0:
+            return A_DIG_DOWN if d[1] == -1 else A_DIG_UP if d[1] == 2 else None
+        fdir = FACING_DIRS.index((int(d[0]), int(d[2])))
+        if self.f != fdir:
+            return self._turn(fdir)
+        return A_DIG_F if d[1] == 0 else A_DIG_FH
+
+    def _stair_action(self):
+        """One action of the staircase in the goal band's direction (facing direction), or None
+        when blocked. A stair step ends with a forward move; self.stairs counts them."""
+        p, (dx, dz) = self.c, FACING_DIRS[self.f]
+        fwd = p + np.array((dx, 0, dz))
+        below, above = p + (0, -1, 0), p + (0, 2, 0)
+        band = self.goal.band
+        if band == 0 and not self.lowered:  # staircase down: dig the floor first
+            return A_DIG_DOWN if self._diggable(below) else None
+        if band == 2 and not self.raised:   # staircase up: clear above the head, pillar up
+            if self._at(self.m["solid"], above):
+                return A_DIG_UP if self._diggable(above) else None
+            return A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
+        for cell in (fwd + (0, 1, 0), fwd):  # 2-high tunnel: head block, then feet block
+            if self._at(self.m["solid"], cell):
+                return (A_DIG_FH if cell[1] > p[1] else A_DIG_F) if self._diggable(cell) else None
+        if self._at(self.walk, fwd) and not self._at(self.lava, fwd + (0, -1, 0)):
+            return A_FORWARD
+        return None
+
+    def act(self, obs, macro):
+        """(action, done) for this step of `macro` (see the interface above)."""
+        self._views(obs)
+        if macro is not self.macro:
+            self._start(macro, obs)
+        pos = np.asarray(obs["position"], np.int64)
+        self.steps += 1
+        if self.steps > self.budget:
+            return self._end("budget")
+        if self.goal.type != ORE:
+            ore = self._visible_ore()
+            if ore is not None:
+                self._set_goal(Macro(ORE, ore, 1))
+                self.phase = "walk"
+        t = np.asarray(self.goal.target) - self.o
+        if self.goal.type == FRONTIER:
+            if (t == self.c).all():
+                return self._end("arrived")
+            a = self._walk_action()
+            return (a, False) if a is not None else self._end("blocked")
+        if self.phase == "walk":  # digband / ore: get next to the block
+            if not self._at(self.m["solid"], t):
+                return self._end("dug")  # gone already
+            if not self._diggable(t):
+                return self._ore_failed() or self._end("unsafe")
+            if tuple(np.asarray(self.goal.target) - self.o - self.c) not in DIG_REACH:
+                a = self._walk_action()
+                return (a, False) if a is not None else (self._ore_failed() or self._end("blocked"))
+            self.phase = "dig"
+            self._new_stair(pos)  # digging a floor target counts as the first stair step's drop
+        if self._at(self.m["solid"], t):  # dig the target block itself
+            a = self._dig_at(t) if self._diggable(t) else None
+            return (a, False) if a is not None else (self._ore_failed() or self._end("unsafe"))
+        if self.goal.type == ORE or self.stairs >= self.dig_len:
+            return self._end("dug")
+        if self.pos_stair is None:
+            self._new_stair(pos)
+        self.lowered |= pos[1] < self.y0  # did the last action move us down / up?
+        self.raised |= pos[1] > self.y0
+        if (pos[[0, 2]] != self.pos_stair[[0, 2]]).any():  # moved forward: one stair step done
+            self.stairs += 1
+            self._new_stair(pos)
+            if self.stairs >= self.dig_len:
+                return self._end("dug")
+        a = self._stair_action()
+        return (a, False) if a is not None else self._end("blocked")
+
+    def _new_stair(self, pos):
+        self.pos_stair, self.y0, self.lowered, self.raised = pos.copy(), int(pos[1]), False, False
+
+    def _end(self, why):
+        self.outcome, self.macro, self.pos_stair = why, None, None
+        return None, True
+
+    def _ore_failed(self):
+        """An ore goal that cannot be dug is remembered (not retried); returns None."""
+        if self.goal.type == ORE:
+            self.bad_ores.add(self.goal.target)
+        return None
+
+    def _visible_ore(self):
+        """World cell of the nearest known wanted ore within ore_reach, or None."""
+        r, c = self.ore_reach, self.c[0]
+        win = self.grid[c - r:c + r + 1, c - r:c + r + 1, c - r:c + r + 1]
+        for ore, slot in _WANT:
+            if self.inv[slot] > 0:
+                continue
+            cells = np.argwhere(win == ore) - r  # (k, 3) offsets from the agent
+            if len(cells):
+                for off in cells[np.argsort(np.abs(cells).sum(1), kind="stable")]:
+                    w = tuple(int(v) for v in off + self.c + self.o)
+                    if w not in self.bad_ores:
+                        return w
+        return None
+
+
+# -- high-level choosers (3.1.2 action space; ablations of the learned high level) -------------------
+class UniformChooser:
+    """Uniform choice among the valid candidate slots (ablation: no high-level model)."""
+
+    def __init__(self, seed=0):
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self):
+        pass
+
+    def choose(self, macros, valid, graph, metrics):
+        """valid (M,) bool (macros.valid minus the agent's taboo targets) -> slot index."""
+        return int(self.rng.choice(np.flatnonzero(valid)))
+
+
+class GreedyChooser:
+    """The valid slot of highest availability s_n (Eq. 11)."""
+
+    def reset(self):
+        pass
+
+    def choose(self, macros, valid, graph, metrics):
+        return int(np.argmax(np.where(valid, macros.score, -np.inf)))
+
+
+# -- graph metrics: the L_graph targets of Eq. 3 ------------------------------------------------------
+GRAPH_METRICS = ("frontier_below", "frontier_level", "frontier_above", "digband_below", "digband_level",
+                 "digband_above", "valid_frac", "score_mean", "score_max", "lava_known",
+                 "lava_near", "reachable", "depth", "health")
+
+
+def graph_metrics(graph, macros, n_lava, n_reach, depth, health):
+    """Eq. 3 L_graph targets (paper: "several metrics to describe the graph"; ours below).
+
+    graph: EmbodiedGraph; macros: MacroActions; n_lava: known lava cells in the ROI; n_reach: |S_t|;
+    depth: agent feet y / world height; health: in [0, 1]. Returns (14,) float32, columns
+    GRAPH_METRICS: log1p node counts per type x band, fraction of valid slots, mean and max s_n of
+    the valid slots, log1p known lava, exp(-nearest node's lava distance / 3), log1p |S_t|, depth,
+    health."""
+    counts = np.zeros((2, 3))
+    ok = graph.node_mask & (graph.node_type > AGENT)
+    np.add.at(counts, (graph.node_type[ok] - 1, graph.band[ok]), 1)
+    s = macros.score[macros.valid]
+    lava_near = np.exp(-np.min(graph.lava_dist[ok], initial=np.inf) / 3.0)
+    return np.concatenate([np.log1p(counts).ravel(), [macros.valid.mean(),
+                           s.mean() if len(s) else 0.0, s.max() if len(s) else 0.0, np.log1p(n_lava),
+                           lava_near, np.log1p(n_reach), depth, health]]).astype(np.float32)
+
+
+# -- the RWM agent loop (Sections 3.1-3.2) -------------------------------------------------------------
+class RWMAgent:
+    """Hierarchical RWM agent with envs.evaluate's policy protocol (reset(env, obs), act(obs)).
+
+    Every step: fuse the observation (3.1.1). When the current macro-action has ended: build G^t,
+    generate the candidates (3.1.2), let the chooser pick a slot (high level), and hand the macro to
+    the low level (3.2), which returns primitive actions until it reports done. Targets of macros
+    that ended without one primitive action or blocked are taboo for the rest of the episode
+    (paper silent; without it a greedy chooser re-picks a dead candidate forever).
+    chooser: object with reset() and choose(macros, valid, graph, metrics) -> slot.
+    low_level: None (PathExecutor on this agent's constructor) or a factory constructor -> low level.
+    on_choice: None or a callback(record dict) called at every high-level step (for training).
+    """
+
+    def __init__(self, chooser, cfg=GraphConfig(), low_level=None, seed=0, on_choice=None):
+        import envs
+        self.cfg, self.chooser, self.on_choice = cfg, chooser, on_choice
+        self.con = EmbodiedGraphConstructor(cfg, envs.SEMANTIC, hazard_ids=(envs.LAVA,))
+        self.low = (low_level or PathExecutor)(self.con)
+        self.seed, self.episode = seed, 0
+        self.stats = collections.Counter()  # macro outcomes / fallbacks over the agent's lifetime
+
+    def reset(self, env, obs):
+        self.con.reset()
+        self.low.reset()
+        self.chooser.reset()
+        self.H = env.size[1] if env is not None else 32
+        self.rng = np.random.default_rng((self.seed, self.episode))
+        self.episode += 1
+        self.macro, self.macro_steps, self.taboo, self.hl_steps = None, 0, set(), 0
+        self.last = None  # last high-level record: graph, macros, valid, slot, metrics
+
+    def _choose(self, obs):
+        """High-level step: G^t -> candidates -> slot. Returns the Macro, or None if no candidate."""
+        graph = self.con.graph()
+        macros = generate_macro_actions(graph, self.cfg)
+        valid = macros.valid & np.array([tuple(t) not in self.taboo for t in macros.target])
+        metrics = graph_metrics(graph, macros, int(self.con.hazard.sum()), int(self.con.reachable.sum()),
+                                float(obs["position"][1]) / self.H, float(obs["health"][0]) / 10.0)
+        if not valid.any():
+            return None
+        slot = self.chooser.choose(macros, valid, graph, metrics)
+        self.hl_steps += 1
+        self.last = {"graph": graph, "macros": macros, "valid": valid, "slot": slot, "metrics": metrics}
+        if self.on_choice is not None:
+            self.on_choice(self.last)
+        return macro_of(macros, slot)
+
+    def act(self, obs):
+        self.con.fuse(obs["voxels"], obs["position"])  # 3.1.1 history fusion, every step
+        for _ in range(4):  # a macro may end at once; then choose again (a few times at most)
+            if self.macro is None:
+                self.macro, self.macro_steps = self._choose(obs), 0
+                if self.macro is None:
+                    break
+            a, done = self.low.act(obs, self.macro)
+            if not done:
+                self.macro_steps += 1
+                return int(a)
+            self.stats[getattr(self.low, "outcome", "done")] += 1
+            if self.macro_steps == 0 or getattr(self.low, "outcome", None) in ("blocked", "unsafe"):
+                self.taboo.add(self.macro.target)
+            self.macro = None
+        self.stats["fallback"] += 1  # no usable candidate: one random move/turn/dig, then try again
+        return int(self.rng.choice([A_FORWARD, A_LEFT, A_RIGHT, A_DIG_F, A_DIG_FH, A_UP]))
+
+
+CHOOSERS = ("uniform", "greedy", "learned")

@@ -30,6 +30,23 @@ def test_ema_update_is_eq5():
         assert torch.allclose(p_old, 0.9 * p_before + 0.1 * p_new, atol=1e-6)
 
 
+def test_fast_ema_reward_compares_old_with_fast():
+    env = envs.PlayroomEnv()
+    wm = tiny_model(env)
+    sig = gp.GammaProgress(wm, gamma=0.9, gamma_fast=0.5)
+    with torch.no_grad():
+        for p in wm.parameters():
+            p.add_(torch.randn_like(p))
+    fast = [p.clone() for p in sig.theta_fast.parameters()]
+    sig.update(None, None, None)
+    for p_fast, p_before, p_new in zip(sig.theta_fast.parameters(), fast, wm.parameters()):
+        assert torch.allclose(p_fast, 0.5 * p_before + 0.5 * p_new, atol=1e-6)
+    x, a = torch.rand(5, 6, envs.OBS_DIM), torch.randint(0, 9, (5, 5))
+    want = (sig.theta_old.loss(x, a) - sig.theta_fast.loss(x, a)).sum(0)
+    assert torch.allclose(sig.reward(x, a), want)
+    assert not torch.allclose(sig.reward(x, a), (sig.theta_old.loss(x, a) - wm.loss(x, a)).sum(0))
+
+
 def test_loss_formula_and_masking():
     K, B, T, S = 2, 3, 2, 2
     g = torch.Generator().manual_seed(0)
