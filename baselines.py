@@ -161,12 +161,13 @@ class RND:
 
     def state_dict(self):
         return {"predictor": self.predictor.state_dict(), "target": self.target.state_dict(), "opt": self.opt.state_dict(),
-                "rms": (self.obs_rms, self.ret_rms, self.ret)}
+                "obs_rms": vars(self.obs_rms), "ret_rms": vars(self.ret_rms), "ret": self.ret}  # plain data, no classes
 
     def load_state_dict(self, s):
         self.predictor.load_state_dict(s["predictor"]), self.target.load_state_dict(s["target"])
         self.opt.load_state_dict(s["opt"])
-        self.obs_rms, self.ret_rms, self.ret = s["rms"]
+        vars(self.obs_rms).update(s["obs_rms"]), vars(self.ret_rms).update(s["ret_rms"])
+        self.ret = s["ret"]
 
 
 class Disagreement:

@@ -411,8 +411,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
         ck = torch.load(ckpt_path, weights_only=False)
         wm.load_state_dict(ck["wm"]), wm_opt.load_state_dict(ck["wm_opt"]), signal.load_state_dict(ck["signal"])
         q.load_state_dict(ck["q"]), q_target.load_state_dict(ck["q_target"]), q_opt.load_state_dict(ck["q_opt"])
-        buf, env, metrics, n_q_updates, rewarded = ck["buffer"], ck["env"], ck["metrics"], ck["n_q_updates"], ck["rewarded"]
-        reward_scale = ck["reward_scale"]
+        env, metrics, n_q_updates, rewarded = ck["env"], ck["metrics"], ck["n_q_updates"], ck["rewarded"]
+        vars(buf).update(ck["buffer"]), vars(reward_scale).update(ck["reward_scale"])
         buf.grow(cfg.steps)
         rng.bit_generator.state, _ = ck["rng"], torch.set_rng_state(ck["torch_rng"])
     else:
@@ -474,8 +474,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
             write_metrics(out, metrics)
             save_checkpoint(ckpt_path, dict(
                 wm=wm.state_dict(), wm_opt=wm_opt.state_dict(), signal=signal.state_dict(), q=q.state_dict(),
-                q_target=q_target.state_dict(), q_opt=q_opt.state_dict(), buffer=buf, env=env, metrics=metrics,
-                n_q_updates=n_q_updates, rewarded=rewarded, reward_scale=reward_scale, rng=rng.bit_generator.state,
+                q_target=q_target.state_dict(), q_opt=q_opt.state_dict(), buffer=vars(buf), env=env, metrics=metrics,
+                n_q_updates=n_q_updates, rewarded=rewarded, reward_scale=vars(reward_scale), rng=rng.bit_generator.state,
                 torch_rng=torch.get_rng_state()))
             bar.set_postfix(val_animate=f"{row['val_' + cfg.animate]:.3f}", ratio=f"{row['animate_noise_ratio']:.2f}")
     bar.close()

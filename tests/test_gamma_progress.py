@@ -3,6 +3,8 @@ on validation cases, the end-to-end run (outputs, resume, determinism) and bad i
 import csv
 import dataclasses
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -10,6 +12,8 @@ import torch
 
 import envs
 import gamma_progress as gp
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def tiny_model(env, hidden=32, seed=0):
@@ -206,7 +210,7 @@ def test_nan_loss_stops_with_step_and_keeps_checkpoint(tmp_path):
     with pytest.raises(FloatingPointError, match=r"at step \d+"):
         gp.train(cfg, make_signal=lambda wm, c: Poison(wm, c.gamma))
     ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
-    assert ck["buffer"].n == 400 and all(torch.isfinite(v).all() for v in ck["wm"].values())
+    assert ck["buffer"]["n"] == 400 and all(torch.isfinite(v).all() for v in ck["wm"].values())
 
 
 @pytest.mark.parametrize("argv", [["--steps", "0"], ["--gamma", "1.5"], ["--world", "ocean"], ["--animate", "x"],
@@ -249,3 +253,13 @@ def test_gaze_habits():
     assert h["animate_visit_steps"] == pytest.approx(2.0)
     # actions taken from obs with quadrant 3 in view: obs 0, 1, 2, 5, 7 -> actions 0, 0, 7, 1, 7
     assert h["animate_stay_frac"] == pytest.approx(2 / 5) and h["animate_jump96_frac"] == pytest.approx(2 / 5)
+
+
+def test_a_checkpoint_written_by_the_script_resumes_from_the_library(tmp_path):
+    # the checkpoint must hold plain data, not classes pickled as __main__.Replay
+    flags = ["--steps", "300", "--prefill", "100", "--eval-every", "100", "--val-episodes", "1", "--val-len", "8",
+             "--hidden", "8", "--q-hidden", "16", "--batch", "8", "--out", str(tmp_path), "--name", "s", "--quiet"]
+    subprocess.run([sys.executable, "gamma_progress.py", *flags], check=True, cwd=ROOT, capture_output=True)
+    cfg = gp.parse_config(flags + ["--steps", "400", "--resume"])
+    gp.train(cfg)
+    assert [int(r["step"]) for r in read_csv(tmp_path / "s" / "metrics.csv")] == [100, 200, 300, 400]
