@@ -45,6 +45,7 @@ class Config:
     seed: int = arg(0, "seeds numpy, torch and the env")
     gamma: float = arg(0.9995, "Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new after every world-model update")
     gamma_fast: float = arg(0.0, "not in the paper: reward against θ_fast, an EMA of θ_new at this rate (0: θ_new)")
+    group_rate: float = arg(0.0, "not in the paper: per-group progress, reward Σ_k (share of frames showing k) ρ_k, ρ_k an EMA of k's progress at this rate (0: off)")
     tau_in: int = arg(4, "world-model input window τ_in (steps)")
     tau_out: int = arg(2, "world-model output window τ_out (steps)")
     hidden: int = arg(64, "LSTM and MLP width of each component network")
@@ -86,7 +87,7 @@ def check(cfg):
                 (("steps", 1), ("tau_in", 1), ("tau_out", 1), ("hidden", 1), ("batch", 1), ("update_every", 1),
                  ("updates", 1), ("q_hidden", 1), ("target_every", 1), ("eval_every", 1), ("val_episodes", 1),
                  ("threads", 1), ("buffer", 0), ("prefill", 0)) if getattr(cfg, k) < lo]
-    problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "gamma_fast", "eps_start", "eps_end", "eps_decay", "q_discount")
+    problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "gamma_fast", "group_rate", "eps_start", "eps_end", "eps_decay", "q_discount")
                  if not 0.0 <= getattr(cfg, k) <= 1.0]
     if cfg.val_len < cfg.tau_in + cfg.tau_out:
         problems.append("--val-len must be >= tau_in + tau_out")
@@ -227,22 +228,34 @@ class GammaProgress:
     update of Eq. 5 after every world-model update; the controller's cost is
     c = L(θ_new) - L(θ_old) on the latest window (Eq. 6), so its reward is L(θ_old) - L(θ_new).
 
-    gamma_fast > 0 (not in the paper; DESIGN's "fast and slow EMA" remedy): the reward compares θ_old
-    with θ_fast, a second EMA of θ_new at rate gamma_fast, which removes θ_new's step-to-step noise.
+    Two variants that are not in the paper (DESIGN's remedies for the end of the attention bump):
+    gamma_fast > 0: compare θ_old with θ_fast, a second EMA of θ_new at rate gamma_fast (θ_new's noise
+    removed). group_rate > 0: per-group progress, reward = Σ_k f_k ρ_k, where f_k is the share of the
+    window's output frames that show group k and ρ_k an EMA (rate group_rate per window) of component
+    k's progress on the windows that show it, as in region-based learning progress (Oudeyer et al. 2007).
     reward(x, a): x (B, W, D), a (B, W - 1) windows -> (B,) rewards. update(...): after each θ_new step.
     """
 
     trains_controller = True
 
-    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0):
+    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0, group_rate=0.0):
         self.theta_new, self.gamma, self.ce_weight, self.gamma_fast = world_model, gamma, ce_weight, gamma_fast
         self.theta_old = frozen_copy(world_model)  # θ_old starts at θ_new
         self.theta_fast = frozen_copy(world_model) if gamma_fast else world_model
+        self.group_rate, self.rho = group_rate, torch.zeros(len(world_model.slot_idx), device=world_model.slot_idx.device)  # ρ_k (K,)
 
     @torch.no_grad()
     def reward(self, x, a):
         old, new = self.theta_old.loss(x, a, self.ce_weight), self.theta_fast.loss(x, a, self.ce_weight)
-        return (old - new).sum(0)  # Eq. 6: -c, summed over k
+        progress = old - new  # (K, B)
+        if not self.group_rate:
+            return progress.sum(0)  # Eq. 6: -c, summed over k
+        f = self.theta_new.targets(x)[1].amax(-1).mean(-1)  # (K, B) share of output frames showing group k
+        shown = (f > 0).float()
+        n = shown.sum(1)  # (K,) windows that show group k
+        mean = (progress * shown).sum(1) / n.clamp(min=1)
+        self.rho += (1 - (1 - self.group_rate) ** n) * (mean - self.rho)  # n EMA steps towards the mean
+        return (f * self.rho[:, None]).sum(0)
 
     @torch.no_grad()
     def update(self, x, a, wm_loss):
@@ -252,10 +265,11 @@ class GammaProgress:
 
     def state_dict(self):
         fast = {"theta_fast": self.theta_fast.state_dict()} if self.gamma_fast else {}
-        return {"theta_old": self.theta_old.state_dict(), **fast}
+        return {"theta_old": self.theta_old.state_dict(), "rho": self.rho, **fast}
 
     def load_state_dict(self, state):
         self.theta_old.load_state_dict(state["theta_old"])
+        self.rho = state["rho"]
         if self.gamma_fast:
             self.theta_fast.load_state_dict(state["theta_fast"])
 
@@ -380,7 +394,7 @@ def adam(params, lr):
 
 
 def gamma_signal(world_model, cfg):
-    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.gamma_fast)
+    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.gamma_fast, cfg.group_rate)
 
 
 def train(cfg, make_signal=gamma_signal, method="gamma"):

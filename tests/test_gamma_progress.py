@@ -51,6 +51,34 @@ def test_fast_ema_reward_compares_old_with_fast():
     assert not torch.allclose(sig.reward(x, a), (sig.theta_old.loss(x, a) - wm.loss(x, a)).sum(0))
 
 
+def test_group_progress_is_an_ema_of_each_groups_progress_where_it_is_shown():
+    env = envs.PlayroomEnv()
+    sig = gp.GammaProgress(tiny_model(env), gamma=0.9, group_rate=0.5)
+    K, B = 4, 3
+    progress = torch.tensor([[1.0, 3.0, 5.0], [2.0, 2.0, 2.0], [9.0, 9.0, 9.0], [0.0, 0.0, 4.0]])  # (K, B)
+    masks = torch.zeros(K, B, 2, 2)  # (K, B, τ_out, S): which output frames show group k
+    masks[0, 0, :, 0] = 1  # window 0: group 0 in both frames
+    masks[0, 1, 0, 1] = 1  # window 1: group 0 in frame 0, group 1 in frame 1
+    masks[1, 1, 1, 0] = 1
+    masks[3, 2, :, :] = 1  # window 2: group 3 in both frames; group 2 is never shown
+
+    class Stub:
+        def __init__(self, loss=None):
+            self.value = loss
+
+        def loss(self, x, a, ce_weight):
+            return self.value
+
+        def targets(self, x):
+            return None, masks
+
+    sig.theta_old, sig.theta_fast, sig.theta_new = Stub(progress), Stub(torch.zeros(K, B)), Stub()
+    r = sig.reward(None, None)
+    # ρ_0: 2 windows, mean 2 -> 0 + (1 - 0.5²)·2 = 1.5; ρ_1: 1 window -> 0.5·2 = 1; ρ_2 stays 0; ρ_3: 0.5·4 = 2
+    assert torch.allclose(sig.rho, torch.tensor([1.5, 1.0, 0.0, 2.0]))
+    assert torch.allclose(r, torch.tensor([1.5, 0.5 * 1.5 + 0.5 * 1.0, 2.0]))
+
+
 def test_loss_formula_and_masking():
     K, B, T, S = 2, 3, 2, 2
     g = torch.Generator().manual_seed(0)
