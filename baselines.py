@@ -49,8 +49,8 @@ class DeltaProgress(gp.GammaProgress):
     world model δ updates ago; reward L(θ_old) - L(θ_new). Keeps exactly δ snapshots θ_{k-δ}..θ_{k-1}
     (memory O(δ), the limitation Section 4 names)."""
 
-    def __init__(self, world_model, delta=1):
-        super().__init__(world_model, gamma=0.0)
+    def __init__(self, world_model, delta=1, ce_weight=1.0, group_rate=0.0):
+        super().__init__(world_model, gamma=0.0, ce_weight=ce_weight, group_rate=group_rate)  # as γ-Progress
         self.delta = delta
         self.snapshots = deque(maxlen=delta)  # state dicts, oldest first
 
@@ -62,10 +62,10 @@ class DeltaProgress(gp.GammaProgress):
         self.theta_old.load_state_dict(self.snapshots[0])  # θ_{k-δ} (θ_0 until δ updates have happened)
 
     def state_dict(self):
-        return {"theta_old": self.theta_old.state_dict(), "snapshots": list(self.snapshots)}
+        return {**super().state_dict(), "snapshots": list(self.snapshots)}
 
     def load_state_dict(self, state):
-        self.theta_old.load_state_dict(state["theta_old"])
+        super().load_state_dict(state)
         self.snapshots = deque(state["snapshots"], maxlen=self.delta)
 
 
@@ -211,7 +211,7 @@ def make_signal(world_model, cfg):
     if cfg.method == "gamma":
         return gp.gamma_signal(world_model, cfg)
     if cfg.method == "delta":
-        return DeltaProgress(world_model, cfg.delta)
+        return DeltaProgress(world_model, cfg.delta, cfg.reward_mask_weight, cfg.group_rate)  # same averaging as γ
     if cfg.method == "adversarial":
         return Adversarial(world_model)
     if cfg.method == "random":

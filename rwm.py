@@ -1,18 +1,32 @@
 """Relational World Model (RWM): *Embodied Graph: a Relational World Model*, all of it in this file.
 Read with ../shared/papers/002_d702232afccf10d0.txt: Section 2 (the embodied graph), 3.1.1 (the
-dynamic embodied graph constructor, Eq. 6-10) and 3.1.2 (the graph-guided macro-action generator,
-Eq. 11). This part is numpy only; nothing here imports the environment: the block-id -> semantic
-class table comes in as an argument (VoxelMine's is envs.SEMANTIC).
+dynamic embodied graph constructor, Eq. 6-10), 3.1.2 (the graph-guided macro-action generator,
+Eq. 11), 3.1 (the high-level world model, Eq. 2-5) and 3.2 (the low-level behaviour model).
+
+Part 1 (graph, macro-actions) is numpy only and does not touch the environment: the block-id ->
+semantic class table comes in as an argument (VoxelMine's is envs.SEMANTIC). Part 2 is the agent on
+VoxelMine: the low-level executor (3.2), the high-level choosers and the RWMAgent loop, the
+high-level world model and actor-critic on dreamer_lite's RSSM and losses, training, evaluation
+(Table 1: SR / SL / SVR) and the CLI.
 
 Coordinates: Y up. The ROI grid map is a cube of S x S x S cells indexed [x, y, z] with the agent's
 feet cell at its centre (c, c, c), c = S // 2; the agent is two cells tall (feet, head), as Eq. 6
 assumes.
+
+Run:  python rwm.py --task diamond --steps 30000                  # learned high level, then eval
+      python rwm.py --chooser greedy --steps 0 --eval-episodes 100  # ablation: greedy s_n choice
 """
+import argparse
 import collections
+import csv
 import dataclasses
 import functools
+import json
+import os
+import time
 
 import numpy as np
+import tqdm
 
 
 # -- config ---------------------------------------------------------------------------------------
@@ -35,6 +49,51 @@ class GraphConfig:
     alpha_dy: float = 0.3        # Eq. 11 digband: weight of the downward term d_y (per cell)
     alpha_risk: float = 2.0      # risk term: weight of -exp(-d_lava / rho) (paper silent, see Eq. 11)
     risk_radius: float = 3.0     # risk term: rho, decay length in cells of the lava risk
+
+
+def _arg(default, help):
+    """A Config field with its --help text."""
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
+@dataclasses.dataclass
+class Config:
+    """Run config of `python rwm.py` (one --flag per field; GraphConfig keeps its defaults)."""
+    task: str = _arg("diamond", "VoxelMine task: stone, iron, gold or diamond")
+    chooser: str = _arg("learned", "high level: learned (world model + actor-critic), uniform or greedy")
+    steps: int = _arg(30_000, "env steps of acting (and training, for --chooser learned); 0: evaluate only")
+    max_steps: int = _arg(3000, "env steps per episode (the time budget of Table 1)")
+    seed: int = _arg(0, "seeds numpy, torch and the training episodes")
+    eval_episodes: int = _arg(100, "evaluation episodes after the run (seeds eval_seed ..); 0: none")
+    eval_seed: int = _arg(0, "seed of the first evaluation episode")
+    out: str = _arg("runs/rwm", "parent folder of the run folder")
+    name: str = _arg("", "run folder name (default: <task>_<chooser>_s<seed>)")
+    gif: bool = _arg(False, "also stitch the graph figures into graph.gif")
+    resume: bool = _arg(False, "continue the run in the run folder from its checkpoint.pt")
+    quiet: bool = _arg(False, "no progress bar")
+    fig_every: int = _arg(100, "high-level steps between graph_XXXXX.png figures (0: none)")
+    ckpt_every: int = _arg(10, "episodes between checkpoints (one is always written at the end)")
+    gnn_units: int = _arg(32, "graph encoder: hidden units per node/edge")
+    gnn_rounds: int = _arg(2, "graph encoder: message-passing rounds")
+    embed: int = _arg(64, "graph encoder: embedding size fed to the RSSM posterior")
+    deter: int = _arg(64, "RSSM: GRU state size |h|")
+    groups: int = _arg(8, "RSSM: categorical groups of z")
+    classes: int = _arg(8, "RSSM: classes per group of z")
+    units: int = _arg(64, "hidden units of the heads, actor and critic")
+    layers: int = _arg(2, "hidden layers of the heads, actor and critic")
+    batch_size: int = _arg(8, "high-level sequences per update")
+    seq_len: int = _arg(16, "high-level steps per replayed sequence")
+    horizon: int = _arg(8, "imagination horizon in macro-actions")
+    imag_starts: int = _arg(32, "posterior states of each batch that imagination starts from")
+    replay_size: int = _arg(5000, "replay capacity in high-level steps")
+    prefill: int = _arg(64, "high-level steps collected before the first update")
+    train_every: int = _arg(2, "high-level steps per update once prefilled")
+    free_nats: float = _arg(1.0, "Eq. 4-5: free bits")
+    gamma: float = _arg(0.99, "discount per macro-action (paper silent; macro steps are long)")
+    lam: float = _arg(0.95, "lambda of the lambda-returns")
+    entropy: float = _arg(3e-3, "actor entropy scale eta")
+    wm_lr: float = _arg(3e-4, "world-model Adam learning rate")
+    ac_lr: float = _arg(1e-4, "actor and critic Adam learning rate")
 
 
 # Semantic classes of Section 3.1.1 (b^air, b^liq, b^dig, b^unb) plus "unknown". A table
@@ -389,9 +448,9 @@ class EmbodiedGraphConstructor:
     """Dynamic embodied graph constructor (Section 3.1.1): history fusion + rule-based graph.
 
     cfg: GraphConfig; semantic_of_id (num_ids,) int: block id -> SEM_* class; hazard_ids: block ids
-    that count as lava for the risk term. update(local_cube, agent_pos) fuses one observation and
-    returns the EmbodiedGraph; the last masks (S, S, S) bool stay readable as attributes: masks,
-    walk, reachable (S_t), frontier, digband, hazard.
+    that count as lava for the risk term. fuse(local_cube, agent_pos) fuses one observation (every
+    step), graph() builds the EmbodiedGraph, update() does both; the last masks (S, S, S) bool stay
+    readable as attributes: masks, walk, reachable (S_t), hazard, and after graph() frontier, digband.
     """
 
     def __init__(self, cfg, semantic_of_id, hazard_ids=()):
@@ -524,8 +583,9 @@ def macro_of(macros, slot):
 #                                unsafe or out of step budget. A learned low level (e.g. a
 #                                dreamer_lite agent conditioned on the macro) only needs these two.
 # PathExecutor below is the default, a planner on the constructor's fused map (VoxelMine actions).
-from envs import (A_DIG_DOWN, A_DIG_F, A_DIG_FH, A_DIG_UP, A_FORWARD, A_LEFT, A_RIGHT, A_UP,  # noqa: E402
-                  DIAMOND, FACING_DIRS, GOLD, IRON, LAVA)
+import envs  # noqa: E402  (part 2 is VoxelMine's: its actions, blocks and evaluation)
+from envs import (A_DIG_DOWN, A_DIG_F, A_DIG_FH, A_DIG_UP, A_FORWARD, A_LEFT, A_PLACE, A_RIGHT, A_UP,  # noqa: E402
+                  DIAMOND, FACING_DIRS, GOLD, IRON, LAVA, UNKNOWN)
 
 _WANT = ((DIAMOND, 4), (GOLD, 3), (IRON, 2))  # ores the executor digs out when seen: (id, inv slot)
 # move kinds of the walk graph (the same moves as Eq. 7 with step_moves): flat, step up, step down
@@ -569,21 +629,23 @@ class PathExecutor:
     map is read here, before each act()). Frontier macro: walk the BFS-shortest path (path_field)
     to the target cell; done on arrival. Digband macro: walk to a cell next to the target block,
     dig it, then dig `dig_len` steps on in the band's direction: below -> staircase down (dig the
-    floor, tunnel one forward), level -> 2-high tunnel, above -> staircase up (dig above the head,
-    pillar up on a block from the inventory, tunnel one forward); done when dug through. Ore
+    floor, tunnel one forward), level -> 2-high tunnel, above -> climb (dig above the head, pillar
+    up on a dirt/stone block from the inventory); done when dug through. Ore
     reflex (paper silent; the low level sees dense observations): a known iron/gold/diamond not yet
-    in the inventory within `ore_reach` cells is dug out first, and then the macro ends.
+    in the inventory within `ore_reach` cells is dug out first (walking, else tunnelling to it),
+    and then the macro ends.
     Safety: never steps into known lava (walkable cells are air) and never digs a block with known
     lava among its 6 neighbours. Every macro has a step budget.
     """
 
-    def __init__(self, constructor, dig_len=4, ore_reach=4, budget=160):
+    def __init__(self, constructor, dig_len=4, ore_reach=8, budget=160):
         self.con, self.dig_len, self.ore_reach, self.budget = constructor, dig_len, ore_reach, budget
         self.reset()
 
     def reset(self):
         self.macro, self.goal, self.field = None, None, None
         self.bad_ores = set()  # ore cells found unreachable or unsafe this episode
+        self.seen, self.flee = {}, 0  # lava reflex: last step's blocks touching the agent, steps to flee
         self.outcome = None    # why the last macro ended: arrived, dug, blocked, unsafe, budget
 
     # -- map views (ROI frame; agent feet at (c, c, c) after fuse) ---------------------------------
@@ -594,6 +656,9 @@ class PathExecutor:
         self.grid, self.m, self.walk = con.roi.grid, con.masks, con.walk
         self.clear = self.walk & shift(self.m["air"], (0, -2, 0), False)
         self.lava = self.grid == LAVA
+        c, r = self.c[0], 8  # lava level: top of the known lava within 8 columns (ROI y; -1: none)
+        ys = np.flatnonzero(self.lava[max(c - r, 0):c + r + 1, :, max(c - r, 0):c + r + 1].any((0, 2)))
+        self.lava_top = int(ys.max()) if len(ys) else -1
         self.f = int(obs["facing"])
         self.inv = obs["inventory"]
 
@@ -610,6 +675,13 @@ class PathExecutor:
             return False
         return not any(self._at(self.lava, roi + np.array(d)) for d in
                        ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)))
+
+    def _floor_ok(self):
+        """The block under the feet may be dug: safe to dig (_diggable), and the agent, one cell
+        lower then, stays above the known lava level (paper silent; the lava of risk Eq. 11 is a
+        layer: digging down into it, blind, is how most deaths happened). Ore goals may go lower."""
+        below = self.c + (0, -1, 0)
+        return self._diggable(below) and (self.goal.type == ORE or below[1] > self.lava_top)
 
     def _turn(self, fdir):
         return A_RIGHT if (fdir - self.f) % 4 in (1, 2) else A_LEFT
@@ -634,49 +706,107 @@ class PathExecutor:
                 stand[tuple(s)] = True
         return stand & self.walk
 
-    def _walk_action(self):
-        """Next primitive action on the BFS-shortest path to self.stand, or None if none."""
+    def _next_move(self, field, field_o):
+        """Primitive action of one move down the distance field (computed in the frame with origin
+        field_o), turning first; None if the agent's cell has no finite distance or no move fits."""
         p = self.c
-        for attempt in range(2):
-            if self.field is None:
-                self.field, self.field_o = path_field(self._stand_mask(), self.walk, self.clear, p), self.o
-            q0 = p + self.o - self.field_o          # agent cell in the field's frame
-            d = self.field[tuple(q0)] if self._inside(q0) else np.inf
-            if np.isfinite(d):
-                for m in MOVES:
-                    q = q0 + np.array(m)
-                    if not self._inside(q) or self.field[tuple(q)] != d - 1:
-                        continue
-                    dst = p + np.array(m)
-                    ok = {0: self._at(self.walk, p) and self._at(self.walk, dst),
-                          1: self._at(self.clear, p) and self._at(self.walk, dst),
-                          -1: self._at(self.walk, p) and self._at(self.clear, dst)}[m[1]]
-                    if ok:
-                        fdir = FACING_DIRS.index((m[0], m[2]))
-                        return A_FORWARD if self.f == fdir else self._turn(fdir)
-            self.field = None  # stale (the map changed or the agent slipped): replan once
+        q0 = p + self.o - field_o  # agent cell in the field's frame
+        d = field[tuple(q0)] if self._inside(q0) else np.inf
+        if not np.isfinite(d):
+            return None
+        for m in MOVES:
+            q, dst = q0 + np.array(m), p + np.array(m)
+            if not self._inside(q) or field[tuple(q)] != d - 1:
+                continue
+            ok = {0: self._at(self.walk, p) and self._at(self.walk, dst),
+                  1: self._at(self.clear, p) and self._at(self.walk, dst),
+                  -1: self._at(self.walk, p) and self._at(self.clear, dst)}[m[1]]
+            if ok:
+                fdir = FACING_DIRS.index((m[0], m[2]))
+                return A_FORWARD if self.f == fdir else self._turn(fdir)
         return None
+
+    def _walk_action(self):
+        """Next primitive action on the BFS-shortest path to the stand cells, or None if none. The
+        field is kept while it leads on; a stale one (map changed, agent slipped) is replanned once."""
+        for _ in range(2):
+            if self.field is None:
+                self.field = path_field(self._stand_mask(), self.walk, self.clear, self.c)
+                self.field_o = self.o
+            a = self._next_move(self.field, self.field_o)
+            if a is not None:
+                return a
+            self.field = None
+        return None
+
+    def _escape(self):
+        """Lava reflex (paper silent; like envs.ScriptedMiner): lava that appears in a cell touching
+        the feet or head, where the map held air or a block a step before, is flowing in. Plug it
+        if it is in front at feet level, else walk for 4 steps towards the nearest cells at least 3
+        cells from known lava. Lava seen for the first time (was UNKNOWN) is a pool, not a flow.
+        Returns the action, or None when not fleeing (or there is no way out)."""
+        p = self.c
+        near = [p + np.array(d) for d in ((1, 0, 0), (-1, 0, 0), (0, 0, 1), (0, 0, -1))]
+        touch = [tuple(int(v) for v in q) for q in near + [n + (0, 1, 0) for n in near] + [p + (0, 2, 0)]]
+        now = {tuple(int(v) for v in q + self.o): int(self.grid[q]) for q in touch}  # world cell -> id
+        if any(b == LAVA and self.seen.get(w, LAVA) not in (LAVA, UNKNOWN) for w, b in now.items()):
+            self.flee = 4
+        self.seen = now
+        if self.flee <= 0:
+            return None
+        self.flee -= 1
+        dx, dz = FACING_DIRS[self.f]
+        if self._at(self.lava, p + (dx, 0, dz)) and self.inv[0] + self.inv[1] > 0:
+            return A_PLACE
+        hot = self.lava
+        for _ in range(3):
+            hot = n6(hot)
+        self.field = None  # the macro's path is replanned after the escape
+        return self._next_move(path_field(self.walk & ~hot, self.walk, self.clear, p, 16), self.o)
 
     def _dig_at(self, roi):
         """Primitive action that digs ROI cell roi from the agent's cell, turning first."""
         d = roi - self.c
         if d[0] == 0 and d[2] == 0:
-            return A_DIG_DOWN if d[1] == -1 else A_DIG_UP if d[1] == 2 else None
+            if d[1] == -1:
+                return A_DIG_DOWN if self._floor_ok() else None
+            return A_DIG_UP if d[1] == 2 else None
         fdir = FACING_DIRS.index((int(d[0]), int(d[2])))
         if self.f != fdir:
             return self._turn(fdir)
         return A_DIG_F if d[1] == 0 else A_DIG_FH
 
+    def _tunnel_toward(self, t):
+        """One action of a direct tunnel to ROI cell t (like envs.ScriptedMiner's approach):
+        along the longer horizontal axis first (2-high), then down (dig the floor) or up (climb)."""
+        d, p = t - self.c, self.c
+        if d[0] == 0 and d[2] == 0:
+            if d[1] < 0:
+                return A_DIG_DOWN if self._floor_ok() else None
+            above = p + (0, 2, 0)
+            if self._at(self.m["solid"], above):
+                return A_DIG_UP if self._diggable(above) else None
+            return A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
+        step = (int(np.sign(d[0])), 0) if abs(d[0]) >= abs(d[2]) else (0, int(np.sign(d[2])))
+        fdir = FACING_DIRS.index(step)
+        if self.f != fdir:
+            return self._turn(fdir)
+        fwd = p + np.array((step[0], 0, step[1]))
+        for cell in (fwd + (0, 1, 0), fwd):  # head block, then feet block
+            if self._at(self.m["solid"], cell):
+                return (A_DIG_FH if cell[1] > p[1] else A_DIG_F) if self._diggable(cell) else None
+        return A_FORWARD if self._at(self.walk, fwd) else None
+
     def _stair_action(self):
         """One action of the staircase in the goal band's direction (facing direction), or None
-        when blocked. A stair step ends with a forward move; self.stairs counts them."""
+        when blocked. A stair step ends with a forward move (a rise when climbing); self.stairs counts them."""
         p, (dx, dz) = self.c, FACING_DIRS[self.f]
         fwd = p + np.array((dx, 0, dz))
         below, above = p + (0, -1, 0), p + (0, 2, 0)
         band = self.goal.band
         if band == 0 and not self.lowered:  # staircase down: dig the floor first
-            return A_DIG_DOWN if self._diggable(below) else None
-        if band == 2 and not self.raised:   # staircase up: clear above the head, pillar up
+            return A_DIG_DOWN if self._floor_ok() else None
+        if band == 2:  # climb: clear above the head, pillar up (a vertical shaft)
             if self._at(self.m["solid"], above):
                 return A_DIG_UP if self._diggable(above) else None
             return A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
@@ -696,6 +826,9 @@ class PathExecutor:
         self.steps += 1
         if self.steps > self.budget:
             return self._end("budget")
+        a = self._escape()
+        if a is not None:
+            return a, False
         if self.goal.type != ORE:
             ore = self._visible_ore()
             if ore is not None:
@@ -707,17 +840,20 @@ class PathExecutor:
                 return self._end("arrived")
             a = self._walk_action()
             return (a, False) if a is not None else self._end("blocked")
-        if self.phase == "walk":  # digband / ore: get next to the block
-            if not self._at(self.m["solid"], t):
-                return self._end("dug")  # gone already
+        solid, rel = self._at(self.m["solid"], t), tuple(int(v) for v in t - self.c)
+        if self.phase == "walk" and not solid:
+            return self._end("dug")  # digband / ore already gone
+        if solid and (self.phase == "walk" or rel not in DIG_REACH):  # get next to the block
             if not self._diggable(t):
                 return self._ore_failed() or self._end("unsafe")
-            if tuple(np.asarray(self.goal.target) - self.o - self.c) not in DIG_REACH:
+            if rel not in DIG_REACH:
                 a = self._walk_action()
+                if a is None and self.goal.type == ORE:  # no walk there: tunnel to it
+                    a = self._tunnel_toward(t)
                 return (a, False) if a is not None else (self._ore_failed() or self._end("blocked"))
             self.phase = "dig"
             self._new_stair(pos)  # digging a floor target counts as the first stair step's drop
-        if self._at(self.m["solid"], t):  # dig the target block itself
+        if solid:  # dig the target block itself
             a = self._dig_at(t) if self._diggable(t) else None
             return (a, False) if a is not None else (self._ore_failed() or self._end("unsafe"))
         if self.goal.type == ORE or self.stairs >= self.dig_len:
@@ -726,7 +862,7 @@ class PathExecutor:
             self._new_stair(pos)
         self.lowered |= pos[1] < self.y0  # did the last action move us down / up?
         self.raised |= pos[1] > self.y0
-        if (pos[[0, 2]] != self.pos_stair[[0, 2]]).any():  # moved forward: one stair step done
+        if (pos[[0, 2]] != self.pos_stair[[0, 2]]).any() or self.raised:  # one stair step done
             self.stairs += 1
             self._new_stair(pos)
             if self.stairs >= self.dig_len:
@@ -768,10 +904,11 @@ class UniformChooser:
     """Uniform choice among the valid candidate slots (ablation: no high-level model)."""
 
     def __init__(self, seed=0):
-        self.rng = np.random.default_rng(seed)
+        self.seed, self.k = seed, 0  # episode count: episode k draws from rng (seed, k)
 
     def reset(self):
-        pass
+        self.rng = np.random.default_rng((self.seed, self.k))
+        self.k += 1
 
     def choose(self, macros, valid, graph, metrics):
         """valid (M,) bool (macros.valid minus the agent's taboo targets) -> slot index."""
@@ -827,7 +964,6 @@ class RWMAgent:
     """
 
     def __init__(self, chooser, cfg=GraphConfig(), low_level=None, seed=0, on_choice=None):
-        import envs
         self.cfg, self.chooser, self.on_choice = cfg, chooser, on_choice
         self.con = EmbodiedGraphConstructor(cfg, envs.SEMANTIC, hazard_ids=(envs.LAVA,))
         self.low = (low_level or PathExecutor)(self.con)
@@ -844,13 +980,19 @@ class RWMAgent:
         self.macro, self.macro_steps, self.taboo, self.hl_steps = None, 0, set(), 0
         self.last = None  # last high-level record: graph, macros, valid, slot, metrics
 
-    def _choose(self, obs):
-        """High-level step: G^t -> candidates -> slot. Returns the Macro, or None if no candidate."""
+    def high_level_obs(self, obs):
+        """G^t, its candidates (3.1.2), the valid mask (minus taboo) and the graph metrics of the
+        map fused so far; obs gives depth and health."""
         graph = self.con.graph()
         macros = generate_macro_actions(graph, self.cfg)
         valid = macros.valid & np.array([tuple(t) not in self.taboo for t in macros.target])
         metrics = graph_metrics(graph, macros, int(self.con.hazard.sum()), int(self.con.reachable.sum()),
                                 float(obs["position"][1]) / self.H, float(obs["health"][0]) / 10.0)
+        return graph, macros, valid, metrics
+
+    def _choose(self, obs):
+        """High-level step: G^t -> candidates -> slot. Returns the Macro, or None if no candidate."""
+        graph, macros, valid, metrics = self.high_level_obs(obs)
         if not valid.any():
             return None
         slot = self.chooser.choose(macros, valid, graph, metrics)
@@ -875,8 +1017,487 @@ class RWMAgent:
             if self.macro_steps == 0 or getattr(self.low, "outcome", None) in ("blocked", "unsafe"):
                 self.taboo.add(self.macro.target)
             self.macro = None
-        self.stats["fallback"] += 1  # no usable candidate: one random move/turn/dig, then try again
-        return int(self.rng.choice([A_FORWARD, A_LEFT, A_RIGHT, A_DIG_F, A_DIG_FH, A_UP]))
+        self.stats["fallback"] += 1  # no usable candidate: forget the taboo, turn (safe), try again
+        self.taboo.clear()
+        return int(self.rng.choice([A_LEFT, A_RIGHT]))
 
 
 CHOOSERS = ("uniform", "greedy", "learned")
+
+
+# -- high-level world model (Section 3.1, Eq. 2-5) -------------------------------------------------------
+import torch  # noqa: E402
+import torch.nn as nn  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
+
+import gymnasium as gym  # noqa: E402
+from dreamer_lite import (RSSM, Critic, Replay, ReturnNorm, WorldModel, actor_critic_losses,  # noqa: E402
+                          ema_update, mlp, save_checkpoint, symlog)
+
+GRAPH_KEYS = ("node_feat", "node_mask", "edge_index", "edge_feat", "edge_mask")
+A_DIM = len(MACRO_ATTRS)  # a high-level action is fed to the RSSM as its candidate's attributes
+
+
+def graph_obs(graph, macros, valid, metrics):
+    """One high-level observation x_t as numpy arrays: the graph tensors (GRAPH_KEYS), the
+    candidates (attrs (M, 15), valid (M,)) and the L_graph targets (metrics (14,))."""
+    return {"node_feat": graph.node_feat, "node_mask": graph.node_mask, "edge_index": graph.edge_index,
+            "edge_feat": graph.edge_feat, "edge_mask": graph.edge_mask, "attrs": macros.attrs,
+            "valid": valid, "metrics": metrics}
+
+
+class GraphEncoder(nn.Module):
+    """Message passing over the embodied graph (Section 2), then masked mean/max pooling: the
+    observation embedding of the RSSM posterior q(z_t | h_t, x_t) (Eq. 4-5).
+
+    forward(obs): obs dict with node_feat (..., N, 9), node_mask (..., N), edge_index (..., E, 2)
+    (src, dst), edge_feat (..., E, 3), edge_mask (..., E) -> (..., embed_dim). Each round: messages
+    m_e = MLP([h_src, h_dst, e]) on unmasked edges, summed into dst, h <- h + MLP([h, sum]).
+    Invariant to node order and padding; masked nodes and edges have no influence."""
+
+    def __init__(self, units=32, rounds=2, embed_dim=64):
+        super().__init__()
+        self.embed_dim = embed_dim
+        self.node_in = mlp(len(NODE_FEATURES), units, units, 1)
+        self.msg = nn.ModuleList(mlp(2 * units + len(EDGE_FEATURES), units, units, 1) for _ in range(rounds))
+        self.upd = nn.ModuleList(mlp(2 * units, units, units, 1) for _ in range(rounds))
+        self.out = mlp(2 * units, embed_dim, units, 1)
+
+    def forward(self, obs):
+        nf = obs["node_feat"]
+        lead, (N, _), E = nf.shape[:-2], nf.shape[-2:], obs["edge_index"].shape[-2]
+        m = obs["node_mask"].reshape(-1, N, 1).float()                     # (B, N, 1)
+        em = obs["edge_mask"].reshape(-1, E, 1).float()                    # (B, E, 1)
+        ei = obs["edge_index"].reshape(-1, E, 2).long()                    # (B, E, 2)
+        ef = symlog(obs["edge_feat"].reshape(-1, E, len(EDGE_FEATURES)).float())
+        h = self.node_in(symlog(nf.reshape(-1, N, nf.shape[-1]).float())) * m  # (B, N, U)
+        U = h.shape[-1]
+        src, dst = ei[..., :1].expand(-1, -1, U), ei[..., 1:].expand(-1, -1, U)  # (B, E, U)
+        for msg, upd in zip(self.msg, self.upd):
+            e = msg(torch.cat([h.gather(1, src), h.gather(1, dst), ef], -1)) * em  # (B, E, U)
+            agg = torch.zeros_like(h).scatter_add(1, dst, e)                       # (B, N, U)
+            h = (h + upd(torch.cat([h, agg], -1))) * m
+        mean = h.sum(1) / m.sum(1).clamp(min=1.0)                                  # (B, U)
+        mx = h.masked_fill(m == 0, -1e4).max(1).values                             # (B, U)
+        return self.out(torch.cat([mean, mx], -1)).reshape(*lead, self.embed_dim)
+
+
+class GraphHeads(nn.Module):
+    """Decoder of the high-level world model: L_graph of Eq. 3 and the action-space proposer (3.1.2).
+
+    L_graph: squared error of the graph metrics (GRAPH_METRICS, see graph_metrics) predicted from
+    the feature (paper: "we design several metrics to describe the graph and reconstruct these").
+    Proposer: from the feature, M candidate attribute vectors (symlog space) and validity logits,
+    so that imagination has candidates; trained on the generated ones (paper silent on its loss:
+    masked squared error on attributes + validity cross-entropy, added to L_pred)."""
+
+    def __init__(self, feat_dim, M, units=64, layers=2):
+        super().__init__()
+        self.M = M
+        self.metrics = mlp(feat_dim, len(GRAPH_METRICS), units, layers)
+        self.proposer = mlp(feat_dim, M * (A_DIM + 1), units, layers)
+
+    def propose(self, feat):
+        """(..., F) -> (attrs (..., M, 15) in symlog space, validity logits (..., M))."""
+        out = self.proposer(feat).reshape(*feat.shape[:-1], self.M, A_DIM + 1)
+        return out[..., :A_DIM], out[..., A_DIM]
+
+    def loss(self, feat, obs):
+        """(B, T, F) features, obs with metrics (B, T, 14), attrs (B, T, M, 15), valid (B, T, M)
+        -> (B, T) L_graph + L_prop. The two parts of the last call stay in self.parts."""
+        l_graph = ((self.metrics(feat) - obs["metrics"]) ** 2).sum(-1)
+        attrs, vlogit = self.propose(feat)
+        valid = obs["valid"].float()
+        l_attr = (((attrs - symlog(obs["attrs"])) ** 2).sum(-1) * valid).sum(-1) / valid.sum(-1).clamp(min=1)
+        l_valid = F.binary_cross_entropy_with_logits(vlogit, valid, reduction="none").sum(-1)
+        self.parts = {"graph": l_graph.mean().item(), "prop": (l_attr + l_valid).mean().item()}
+        return l_graph + l_attr + l_valid
+
+
+class SlotActor(nn.Module):
+    """High-level actor π(slot | s_t, candidates): scores each candidate's attributes against the
+    latent feature, logit_i = <f(feat), g(symlog(attrs_i))> (two small MLPs, a dot product: cheap
+    for M candidates), and takes a masked softmax over the valid slots (3.1.2: "the nominated nodes
+    and their geometrical attributes serve as the action space"), with unimix among the valid
+    slots (DreamerV3's 1%)."""
+
+    def __init__(self, feat_dim, units=32, unimix=0.01):
+        super().__init__()
+        self.f, self.g = mlp(feat_dim, units, units, 1), mlp(A_DIM, units, units, 1)
+        self.unimix = unimix
+
+    def probs(self, feat, attrs, valid, symlog_attrs=False):
+        """feat (..., F), attrs (..., M, 15) (raw, or symlog if symlog_attrs), valid (..., M) bool
+        -> (..., M) probabilities, exactly 0 on invalid slots."""
+        a = attrs if symlog_attrs else symlog(attrs)
+        logits = (self.g(a) @ self.f(feat).unsqueeze(-1))[..., 0]                  # (..., M)
+        logits = logits.masked_fill(~valid, -torch.inf)
+        n = valid.sum(-1, keepdim=True).clamp(min=1)
+        p = (1 - self.unimix) * logits.softmax(-1) + self.unimix * valid.float() / n
+        return torch.where(valid, p, torch.zeros_like(p))
+
+    def logp_entropy(self, feat, attrs, valid, slot, symlog_attrs=False):
+        """(..., F), (..., M, 15), (..., M), slot (...) long -> (log π(slot), H[π]), each (...)."""
+        p = self.probs(feat, attrs, valid, symlog_attrs)
+        logp = torch.log(p.clamp(min=1e-12))
+        return logp.gather(-1, slot.unsqueeze(-1))[..., 0], -(p * logp).sum(-1)
+
+
+def sample_slot(p, greedy=False):
+    """(N, M) probabilities -> (N,) long slots (torch's generator, so seeded runs repeat)."""
+    return p.argmax(-1) if greedy else torch.multinomial(p, 1)[:, 0]
+
+
+class HighLevel(nn.Module):
+    """The learned high level: world model (GraphEncoder -> RSSM -> GraphHeads, reward, continue;
+    dreamer_lite.WorldModel gives Eq. 2-5), SlotActor, Critic and its slow copy, ReturnNorm."""
+
+    def __init__(self, cfg, M):
+        super().__init__()
+        enc = GraphEncoder(cfg.gnn_units, cfg.gnn_rounds, cfg.embed)
+        rssm = RSSM(enc.embed_dim, A_DIM, cfg.deter, cfg.groups, cfg.classes, cfg.units)
+        heads = GraphHeads(rssm.feat_dim, M, cfg.units, cfg.layers)
+        self.wm = WorldModel(enc, heads, rssm, cfg.units, cfg.layers)
+        self.actor = SlotActor(rssm.feat_dim, cfg.gnn_units)
+        self.critic = Critic(rssm.feat_dim, cfg.units, cfg.layers)
+        self.slow_critic = Critic(rssm.feat_dim, cfg.units, cfg.layers).requires_grad_(False)
+        self.slow_critic.load_state_dict(self.critic.state_dict())
+        self.retnorm = ReturnNorm()
+
+
+class LearnedChooser:
+    """High-level policy at acting time: posterior step of the RSSM on G^t, then a slot ~ π.
+    hl: HighLevel; greedy: take the most probable slot instead of sampling."""
+
+    def __init__(self, hl, greedy=False):
+        self.hl, self.greedy = hl, greedy
+
+    def reset(self):
+        self.state = self.hl.wm.rssm.initial(1)
+        self.prev = torch.zeros(1, A_DIM)  # a_{t-1}: symlog attrs of the last chosen candidate
+        self.first = torch.ones(1)
+
+    @torch.no_grad()
+    def choose(self, macros, valid, graph, metrics):
+        x = {k: torch.as_tensor(v)[None] for k, v in graph_obs(graph, macros, valid, metrics).items()}
+        wm = self.hl.wm
+        self.state = wm.rssm.obs_step(self.state, self.prev, wm.encoder(x), self.first)
+        p = self.hl.actor.probs(wm.rssm.feat(self.state), x["attrs"], x["valid"])  # (1, M)
+        slot = int(sample_slot(p, self.greedy)[0])
+        self.prev, self.first = symlog(x["attrs"][:, slot]), torch.zeros(1)
+        return slot
+
+
+# -- training: world model (Eq. 2-5) and actor-critic in imagination -------------------------------------
+def hl_row(x, prev_action, reward, is_first, is_terminal):
+    """One replay row (dreamer_lite.Replay layout, one env): obs_t, a_{t-1}, r_t (the env reward
+    summed over macro t-1), is_first, is_terminal. Stored compactly (float16 / int16)."""
+    small = {"node_feat": np.float16, "edge_feat": np.float16, "attrs": np.float16, "edge_index": np.int16}
+    row = {f"obs/{k}": np.asarray(v, small.get(k))[None] for k, v in x.items()}
+    row.update(action=np.asarray(prev_action, np.float32)[None], reward=np.float32([reward]),
+               is_first=np.float32([is_first]), is_terminal=np.float32([is_terminal]))
+    return row
+
+
+def to_batch(rows):
+    """Replay sample {name: (B, T, ...)} -> tensors as WorldModel.loss reads them."""
+    obs = {}
+    for k, v in rows.items():
+        if k.startswith("obs/"):
+            t = torch.as_tensor(v)
+            obs[k[4:]] = t.long() if k == "obs/edge_index" else t if t.dtype == torch.bool else t.float()
+    out = {k: torch.as_tensor(v).float() for k, v in rows.items() if not k.startswith("obs/")}
+    return {"obs": obs, **out}
+
+
+def make_optimisers(hl, cfg):
+    return {"wm": torch.optim.Adam(hl.wm.parameters(), cfg.wm_lr, eps=1e-8),
+            "actor": torch.optim.Adam(hl.actor.parameters(), cfg.ac_lr, eps=1e-5),
+            "critic": torch.optim.Adam(hl.critic.parameters(), cfg.ac_lr, eps=1e-5)}
+
+
+def _step(opt, loss, params, clip):
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"loss is {loss.item()}")
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(params, clip)
+    opt.step()
+
+
+def update(hl, opts, batch, cfg):
+    """One world-model step on Eq. 2 (L_pred = L_graph + L_prop + L_rew + L_con, Eq. 3; L_dyn, L_rep
+    with free bits, Eq. 4-5; betas 1, 0.5, 0.1 as DreamerV3), then one actor and critic step on
+    imagined macro-action sequences from every posterior state. -> {name: float}."""
+    loss, stats, states = hl.wm.loss(batch, cfg.free_nats, (1.0, 0.5, 0.1))  # Eq. 2
+    _step(opts["wm"], loss, hl.wm.parameters(), 1000.0)
+    stats.update(hl.wm.decoder.parts)
+    keep = torch.randperm(cfg.batch_size * cfg.seq_len)[:cfg.imag_starts]  # paper silent: a subset of starts
+    start = {k: v.reshape(-1, v.shape[-1])[keep] for k, v in states.items()}  # (N, ...)
+    picks = []
+
+    def policy(feat):  # (N, F) -> (N, 15): imagined candidates (proposer), slot ~ π, its attrs
+        attrs, vlogit = hl.wm.decoder.propose(feat)                      # (N, M, 15), (N, M)
+        valid = (vlogit > 0) | (vlogit == vlogit.max(-1, keepdim=True).values)  # at least one slot
+        slot = sample_slot(hl.actor.probs(feat, attrs, valid, symlog_attrs=True))
+        picks.append((attrs, valid, slot))
+        return attrs[torch.arange(len(slot)), slot]
+
+    feat, _, reward, cont = hl.wm.imagine(start, policy, cfg.horizon)  # (H + 1, N, F), (H, N) x 2
+    attrs, valid, slot = (torch.stack(v) for v in zip(*picks))
+    logp, ent = hl.actor.logp_entropy(feat[:-1], attrs, valid, slot, symlog_attrs=True)  # (H, N)
+    a_loss, c_loss, ac = actor_critic_losses(feat, logp, ent, reward, cont, hl.critic, hl.slow_critic,
+                                             hl.retnorm, cfg.gamma, cfg.lam, cfg.entropy)
+    _step(opts["actor"], a_loss, hl.actor.parameters(), 100.0)
+    _step(opts["critic"], c_loss, hl.critic.parameters(), 100.0)
+    ema_update(hl.slow_critic, hl.critic, 0.02)
+    return {**stats, **ac}
+
+
+METRIC_FIELDS = ("episode", "env_step", "hl_step", "updates", "return", "length", "died", "materials",
+                 "success", "wm", "graph", "prop", "rew", "con", "dyn", "rep", "actor", "critic", "entropy",
+                 "ret", "sps", "wall")
+TIMING_FIELDS = ("sps", "wall")  # the only columns that differ between two runs of one seed
+
+
+def make_chooser(name, hl, seed):
+    if name not in CHOOSERS:
+        raise ValueError(f"unknown chooser {name!r}; allowed: {', '.join(CHOOSERS)}")
+    return {"uniform": lambda: UniformChooser(seed), "greedy": GreedyChooser,
+            "learned": lambda: LearnedChooser(hl)}[name]()
+
+
+def validate(cfg):
+    """Clear errors for impossible configs before any work."""
+    if cfg.task not in envs.VOXELMINE_TASKS:
+        raise ValueError(f"unknown task {cfg.task!r}; allowed: {', '.join(envs.VOXELMINE_TASKS)}")
+    if cfg.chooser not in CHOOSERS:
+        raise ValueError(f"unknown chooser {cfg.chooser!r}; allowed: {', '.join(CHOOSERS)}")
+    if cfg.steps < 0 or cfg.eval_episodes < 0 or cfg.fig_every < 0:
+        raise ValueError("steps, eval_episodes and fig_every must be >= 0")
+    if min(cfg.max_steps, cfg.batch_size, cfg.seq_len, cfg.horizon, cfg.ckpt_every, cfg.gnn_rounds,
+           cfg.layers, cfg.train_every, cfg.imag_starts) < 1:
+        raise ValueError("max_steps, batch_size, seq_len, horizon, ckpt_every, gnn_rounds, layers, "
+                         "train_every and imag_starts must be >= 1")
+    if cfg.prefill < cfg.seq_len or cfg.replay_size < cfg.prefill:
+        raise ValueError(f"need seq_len <= prefill <= replay_size, got {cfg.seq_len}, {cfg.prefill}, "
+                         f"{cfg.replay_size}")
+
+
+def train(cfg):
+    """Act for cfg.steps env steps with the RWM agent (training the high level if learned), then
+    evaluate. Writes config.json, metrics.csv (one row per episode), checkpoint.pt, graph figures
+    and eval.json into the run folder; returns the summary dict."""
+    validate(cfg)
+    run_dir = os.path.join(cfg.out, cfg.name or f"{cfg.task}_{cfg.chooser}_s{cfg.seed}")
+    ckpt, csv_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
+    os.makedirs(run_dir, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    gcfg = GraphConfig()
+    hl = HighLevel(cfg, 2 * gcfg.H_b * gcfg.K)
+    opts = make_optimisers(hl, cfg)
+    replay = Replay(cfg.replay_size, 1, rng)
+    n = {"episode": 0, "env_step": 0, "hl_step": 0, "updates": 0, "wall": 0.0}
+    if cfg.resume:
+        if not os.path.exists(ckpt):
+            raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
+        ck = torch.load(ckpt, weights_only=False)
+        hl.load_state_dict(ck["hl"])
+        for k, o in opts.items():
+            o.load_state_dict(ck["opt_" + k])
+        replay.load_state_dict(ck["replay"])
+        rng.bit_generator.state, n = ck["np_rng"], ck["counters"]
+        torch.set_rng_state(ck["torch_rng"])
+        with open(csv_path, newline="") as f:  # drop rows logged after the checkpoint
+            rows = [r for r in csv.reader(f)]
+        rows = rows[:1] + [r for r in rows[1:] if int(r[0]) <= n["episode"]]
+    else:
+        rows = [list(METRIC_FIELDS)]
+    with open(csv_path, "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    with open(os.path.join(run_dir, "config_resume.json" if cfg.resume else "config.json"), "w") as f:
+        json.dump(dataclasses.asdict(cfg), f, indent=2)  # a resume keeps the first run's config.json
+
+    learn = cfg.chooser == "learned"
+    chooser = make_chooser(cfg.chooser, hl, cfg.seed)
+    chooser.k = n["episode"]  # uniform: episode k draws from (seed, k), also after a resume
+    pend = {"prev": np.zeros(A_DIM, np.float32), "reward": 0.0, "first": True}
+    losses = []
+
+    def add_row(x, terminal=False):
+        replay.add(hl_row(x, pend["prev"], pend["reward"], pend["first"], terminal))
+        pend.update(reward=0.0, first=False)
+
+    def on_choice(rec):  # one high-level step: store it, train, draw the graph now and then
+        add_row(graph_obs(rec["graph"], rec["macros"], rec["valid"], rec["metrics"]))
+        pend["prev"] = symlog(torch.as_tensor(rec["macros"].attrs[rec["slot"]])).numpy()
+        n["hl_step"] += 1
+        if learn and replay.size >= cfg.prefill and n["hl_step"] % cfg.train_every == 0:
+            losses.append(update(hl, opts, to_batch(replay.sample(cfg.batch_size, cfg.seq_len)), cfg))
+            n["updates"] += 1
+        if cfg.fig_every and n["hl_step"] % cfg.fig_every == 0:
+            plot_graph(agent.con, rec["graph"], rec["macros"], rec["slot"],
+                       os.path.join(run_dir, f"graph_{n['hl_step']:05d}.png"),
+                       f"episode {n['episode']}, high-level step {n['hl_step']}")
+
+    agent = RWMAgent(chooser, gcfg, seed=cfg.seed, on_choice=on_choice)
+    env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps)
+
+    def checkpoint():
+        save_checkpoint(ckpt, {"hl": hl.state_dict(), **{"opt_" + k: o.state_dict() for k, o in opts.items()},
+                               "replay": replay.state_dict(), "np_rng": rng.bit_generator.state,
+                               "torch_rng": torch.get_rng_state(), "counters": dict(n),
+                               "config": dataclasses.asdict(cfg)})
+
+    bar = None if cfg.quiet else tqdm.tqdm(total=cfg.steps, initial=min(n["env_step"], cfg.steps), unit="step")
+    t0 = time.time() - n["wall"]
+    try:
+        while n["env_step"] < cfg.steps:
+            t_ep, s0 = time.time(), n["env_step"]
+            obs, _ = env.reset(seed=cfg.seed * 100_003 + n["episode"])
+            agent.episode = n["episode"]
+            agent.reset(env.unwrapped, obs)
+            pend.update(prev=np.zeros(A_DIM, np.float32), reward=0.0, first=True)
+            ret, done = 0.0, False
+            while not done:
+                obs, r, term, trunc, info = env.step(agent.act(obs))
+                pend["reward"] += r
+                ret, n["env_step"], done = ret + r, n["env_step"] + 1, term or trunc
+                if bar is not None:
+                    bar.update(1)
+            if term:  # the terminal high-level step: the last macro's reward, c_t = 0
+                agent.con.fuse(obs["voxels"], obs["position"])
+                add_row(graph_obs(*agent.high_level_obs(obs)), terminal=True)
+            n["episode"] += 1
+            n["wall"] = time.time() - t0
+            mean = {k: float(np.mean([l[k] for l in losses])) for k in losses[0]} if losses else {}
+            losses.clear()
+            row = {**n, **mean, "return": ret, "length": info["steps"], "died": int(info["died"]),
+                   "materials": len(info["collected_at"]), "success": int(info["success"]),
+                   "sps": (n["env_step"] - s0) / max(time.time() - t_ep, 1e-9)}
+            with open(csv_path, "a", newline="") as f:
+                csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row.get(k), float) else row.get(k, "")
+                                        for k in METRIC_FIELDS])
+            if bar is not None:
+                bar.set_postfix(ep=n["episode"], ret=f"{ret:.0f}", wm=f"{mean.get('wm', float('nan')):.2f}")
+            if n["episode"] % cfg.ckpt_every == 0:
+                checkpoint()
+    except FloatingPointError as e:
+        raise FloatingPointError(f"NaN/inf at env step {n['env_step']}, update {n['updates']}: {e}; "
+                                 f"last good checkpoint kept at {ckpt}") from None
+    finally:
+        if bar is not None:
+            bar.close()
+        env.close()
+    checkpoint()
+    if cfg.gif:
+        stitch_gif(run_dir)
+    summary = {"run_dir": run_dir, **n}
+    if cfg.eval_episodes:
+        summary["eval"] = evaluate_run(cfg, hl, os.path.join(run_dir, "eval.json"))
+    return summary
+
+
+# -- evaluation and figures ------------------------------------------------------------------------------
+def evaluate_run(cfg, hl, path):
+    """Table 1 of the paper: SR / SL / SVR for stone, iron, gold, diamond from one set of episodes
+    (envs.evaluate_ladder, seeds eval_seed .. eval_seed + eval_episodes - 1). Writes path (JSON)."""
+    torch.manual_seed(cfg.eval_seed)
+    agent = RWMAgent(make_chooser(cfg.chooser, hl, cfg.eval_seed), seed=cfg.eval_seed)
+    t = time.time()
+    ev = envs.evaluate(agent, "diamond", cfg.eval_episodes, cfg.eval_seed, cfg.max_steps, end_on_success=False)
+    out = {"chooser": cfg.chooser, "episodes": cfg.eval_episodes, "seeds": [cfg.eval_seed,
+           cfg.eval_seed + cfg.eval_episodes - 1], "max_steps": cfg.max_steps, "wall_s": time.time() - t,
+           "table1": envs.ladder_metrics(ev["per_episode"]),
+           "death_causes": dict(collections.Counter(e["death_cause"] for e in ev["per_episode"] if e["died"])),
+           "macro_outcomes": dict(agent.stats)}
+    with open(path, "w") as f:
+        json.dump(out, f, indent=1)
+    return out
+
+
+def plot_graph(con, graph, macros, slot, path, title=""):
+    """Top-down figure of the embodied graph over the known map (ROI frame, x right, z up): per
+    column the highest known block at or below head height, the reachable region S_t, frontier
+    (blue) and digband (orange) nodes with marker size by band, star and kNN edges, the agent,
+    and the chosen macro-action's node and target (red)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    S, c = con.cfg.S, con.cfg.S // 2
+    g = con.roi.grid[:, :c + 2, :]                                        # (S, c + 2, S)
+    solid = (g != envs.AIR) & (g != envs.UNKNOWN)
+    top = c + 1 - np.argmax(solid[:, ::-1, :], axis=1)                   # (S, S) highest such y
+    img = envs.PALETTE[np.take_along_axis(g, top[:, None, :], 1)[:, 0]] / 255.0
+    img *= np.clip(1.0 - 0.06 * (c - top), 0.3, 1.0)[..., None]          # darker = deeper
+    img[~solid.any(1)] = 0.0                                             # nothing known: black
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
+    ax.imshow(img.transpose(1, 0, 2), origin="lower")
+    overlay = np.zeros((S, S, 4))
+    overlay[con.reachable.any(1).T] = (0.2, 1.0, 0.2, 0.3)               # S_t, any height
+    ax.imshow(overlay, origin="lower")
+    xy = graph.centroid[:, [0, 2]] + c                                    # (N, 2) ROI (x, z)
+    for (s, d), kind in zip(graph.edge_index[graph.edge_mask], graph.edge_feat[graph.edge_mask][:, 0]):
+        ax.plot(*xy[[s, d]].T, color="0.8" if kind else "0.3", lw=0.5, zorder=1)
+    for t, col, mk in ((FRONTIER, "tab:blue", "o"), (DIGBAND, "tab:orange", "s")):
+        sel = graph.node_mask & (graph.node_type == t)
+        ax.scatter(*xy[sel].T, s=12 + 14 * graph.band[sel], c=col, marker=mk, edgecolors="k", lw=0.3,
+                   zorder=2, label=("frontier", "digband")[t - 1])
+    ax.scatter([c], [c], marker="^", c="red", s=60, zorder=3, label="agent")
+    if slot is not None and macros.valid[slot]:
+        tgt = macros.target[slot] - con.roi.origin
+        ax.scatter(*xy[macros.node[slot]], s=220, facecolors="none", edgecolors="red", lw=1.5, zorder=3)
+        ax.scatter([tgt[0]], [tgt[2]], marker="*", c="red", s=120, zorder=4, label="chosen target")
+    ax.set(xlim=(-0.5, S - 0.5), ylim=(-0.5, S - 0.5), xticks=[], yticks=[], title=title)
+    ax.legend(loc="upper right", fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def stitch_gif(run_dir, fps=2):
+    """graph_*.png of the run folder -> graph.gif (envs.save_gif)."""
+    import glob
+    from PIL import Image
+    pngs = sorted(glob.glob(os.path.join(run_dir, "graph_*.png")))
+    if pngs:
+        envs.save_gif([np.asarray(Image.open(p).convert("RGB")) for p in pngs], os.path.join(run_dir, "graph.gif"), fps)
+
+
+# -- main ------------------------------------------------------------------------------------------------
+def parse_config(argv=None):
+    """argparse from the Config fields (one --flag each, help from the field); bad values exit with
+    a clear argparse error."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(Config):
+        flag, h = "--" + f.name.replace("_", "-"), f"{f.metadata['help']} (default: {f.default})".replace("%", "%%")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=h)
+        else:
+            kind = {"int": int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            p.add_argument(flag, type=kind, default=f.default, help=h,
+                           choices=CHOOSERS if f.name == "chooser" else None)
+    cfg = Config(**vars(p.parse_args(argv)))
+    try:
+        validate(cfg)
+    except ValueError as e:
+        p.error(str(e))
+    return cfg
+
+
+def main(argv=None):
+    torch.set_num_threads(1)  # small models; a second thread only slows a busy 2-core machine
+    cfg = parse_config(argv)
+    out = train(cfg)
+    if "eval" in out:
+        ev = out["eval"]
+        print(f"eval ({ev['episodes']} episodes, seeds {ev['seeds'][0]}-{ev['seeds'][1]}, "
+              f"{ev['wall_s']:.0f} s):")
+        for task, m in ev["table1"].items():
+            print(f"  {task:8s} SR {m['SR']:.2f}  SL {m['SL']:.0f}  SVR {m['SVR']:.2f}")
+    print(f"run folder: {out['run_dir']}")
+
+
+if __name__ == "__main__":
+    main()
