@@ -234,7 +234,7 @@ def test_nan_loss_stops_with_step_and_keeps_checkpoint(tmp_path):
                 with torch.no_grad():
                     next(self.theta_new.parameters()).fill_(float("nan"))
 
-    cfg = small_cfg(tmp_path)
+    cfg = dataclasses.replace(small_cfg(tmp_path), update_every=2)
     with pytest.raises(FloatingPointError, match=r"at step \d+"):
         gp.train(cfg, make_signal=lambda wm, c: Poison(wm, c.gamma))
     ck = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
