@@ -21,6 +21,7 @@ import collections
 import csv
 import dataclasses
 import functools
+import importlib
 import json
 import os
 import time
@@ -574,6 +575,19 @@ def macro_of(macros, slot):
                  int(macros.band[slot]))
 
 
+class _LazyModule:
+    """A module imported on first attribute access, so that `import rwm` stays numpy-only (part 1
+    is meant to be copied alone); part 2 pulls in envs, torch and dreamer_lite when it is used."""
+
+    def __init__(self, name):
+        self._name = name
+
+    def __getattr__(self, attr):
+        return getattr(importlib.import_module(self._name), attr)
+
+
+envs = _LazyModule("envs")  # part 2 is VoxelMine's: its actions, blocks and evaluation
+
 # -- low-level behaviour model (3.2) ---------------------------------------------------------------
 # Interface of a low level (3.2: "any of the existing policy models", plug-and-play):
 #   reset()                      new episode
@@ -583,11 +597,7 @@ def macro_of(macros, slot):
 #                                unsafe or out of step budget. A learned low level (e.g. a
 #                                dreamer_lite agent conditioned on the macro) only needs these two.
 # PathExecutor below is the default, a planner on the constructor's fused map (VoxelMine actions).
-import envs  # noqa: E402  (part 2 is VoxelMine's: its actions, blocks and evaluation)
-from envs import (A_DIG_DOWN, A_DIG_F, A_DIG_FH, A_DIG_UP, A_FORWARD, A_LEFT, A_PLACE, A_RIGHT, A_UP,  # noqa: E402
-                  DIAMOND, FACING_DIRS, GOLD, IRON, LAVA, UNKNOWN)
 
-_WANT = ((DIAMOND, 4), (GOLD, 3), (IRON, 2))  # ores the executor digs out when seen: (id, inv slot)
 # move kinds of the walk graph (the same moves as Eq. 7 with step_moves): flat, step up, step down
 MOVES = tuple((dx, dy, dz) for dy in (0, 1, -1) for dx, dz in H4)
 # block offsets (from the feet cell) a dig action reaches: front feet/head, under the feet, above the head
@@ -630,12 +640,13 @@ class PathExecutor:
     to the target cell; done on arrival. Digband macro: walk to a cell next to the target block,
     dig it, then dig `dig_len` steps on in the band's direction: below -> staircase down (dig the
     floor, tunnel one forward), level -> 2-high tunnel, above -> climb (dig above the head, pillar
-    up on a dirt/stone block from the inventory); done when dug through. Ore
-    reflex (paper silent; the low level sees dense observations): a known iron/gold/diamond not yet
-    in the inventory within `ore_reach` cells is dug out first (walking, else tunnelling to it),
-    and then the macro ends.
-    Safety: never steps into known lava (walkable cells are air) and never digs a block with known
-    lava among its 6 neighbours. Every macro has a step budget.
+    up on a dirt/stone block from the inventory); done when dug through. Ore reflex (paper
+    silent; the low level sees dense observations): a known iron/gold/diamond not yet in the
+    inventory within `ore_reach` cells is dug out first (walking, else tunnelling to it), and then
+    the macro ends. Safety: never steps into known lava (walkable cells are air), never digs a
+    block with known lava among its 6 neighbours, never digs the floor down to the known lava
+    level (_floor_ok), and flees lava that starts flowing in (_escape). Every macro has a step
+    budget; blocked / unsafe / budget end it early (the reason is kept in self.outcome).
     """
 
     def __init__(self, constructor, dig_len=4, ore_reach=8, budget=160):
@@ -655,7 +666,7 @@ class PathExecutor:
         self.c = np.full(3, con.cfg.S // 2)
         self.grid, self.m, self.walk = con.roi.grid, con.masks, con.walk
         self.clear = self.walk & shift(self.m["air"], (0, -2, 0), False)
-        self.lava = self.grid == LAVA
+        self.lava = self.grid == envs.LAVA
         c, r = self.c[0], 8  # lava level: top of the known lava within 8 columns (ROI y; -1: none)
         ys = np.flatnonzero(self.lava[max(c - r, 0):c + r + 1, :, max(c - r, 0):c + r + 1].any((0, 2)))
         self.lava_top = int(ys.max()) if len(ys) else -1
@@ -684,7 +695,7 @@ class PathExecutor:
         return self._diggable(below) and (self.goal.type == ORE or below[1] > self.lava_top)
 
     def _turn(self, fdir):
-        return A_RIGHT if (fdir - self.f) % 4 in (1, 2) else A_LEFT
+        return envs.A_RIGHT if (fdir - self.f) % 4 in (1, 2) else envs.A_LEFT
 
     # -- one macro ----------------------------------------------------------------------------------
     def _start(self, macro, obs):
@@ -722,8 +733,8 @@ class PathExecutor:
                   1: self._at(self.clear, p) and self._at(self.walk, dst),
                   -1: self._at(self.walk, p) and self._at(self.clear, dst)}[m[1]]
             if ok:
-                fdir = FACING_DIRS.index((m[0], m[2]))
-                return A_FORWARD if self.f == fdir else self._turn(fdir)
+                fdir = envs.FACING_DIRS.index((m[0], m[2]))
+                return envs.A_FORWARD if self.f == fdir else self._turn(fdir)
         return None
 
     def _walk_action(self):
@@ -749,15 +760,16 @@ class PathExecutor:
         near = [p + np.array(d) for d in ((1, 0, 0), (-1, 0, 0), (0, 0, 1), (0, 0, -1))]
         touch = [tuple(int(v) for v in q) for q in near + [n + (0, 1, 0) for n in near] + [p + (0, 2, 0)]]
         now = {tuple(int(v) for v in q + self.o): int(self.grid[q]) for q in touch}  # world cell -> id
-        if any(b == LAVA and self.seen.get(w, LAVA) not in (LAVA, UNKNOWN) for w, b in now.items()):
+        was_open = lambda w: self.seen.get(w, envs.LAVA) not in (envs.LAVA, envs.UNKNOWN)
+        if any(b == envs.LAVA and was_open(w) for w, b in now.items()):
             self.flee = 4
         self.seen = now
         if self.flee <= 0:
             return None
         self.flee -= 1
-        dx, dz = FACING_DIRS[self.f]
+        dx, dz = envs.FACING_DIRS[self.f]
         if self._at(self.lava, p + (dx, 0, dz)) and self.inv[0] + self.inv[1] > 0:
-            return A_PLACE
+            return envs.A_PLACE
         hot = self.lava
         for _ in range(3):
             hot = n6(hot)
@@ -769,12 +781,12 @@ class PathExecutor:
         d = roi - self.c
         if d[0] == 0 and d[2] == 0:
             if d[1] == -1:
-                return A_DIG_DOWN if self._floor_ok() else None
-            return A_DIG_UP if d[1] == 2 else None
-        fdir = FACING_DIRS.index((int(d[0]), int(d[2])))
+                return envs.A_DIG_DOWN if self._floor_ok() else None
+            return envs.A_DIG_UP if d[1] == 2 else None
+        fdir = envs.FACING_DIRS.index((int(d[0]), int(d[2])))
         if self.f != fdir:
             return self._turn(fdir)
-        return A_DIG_F if d[1] == 0 else A_DIG_FH
+        return envs.A_DIG_F if d[1] == 0 else envs.A_DIG_FH
 
     def _tunnel_toward(self, t):
         """One action of a direct tunnel to ROI cell t (like envs.ScriptedMiner's approach):
@@ -782,39 +794,40 @@ class PathExecutor:
         d, p = t - self.c, self.c
         if d[0] == 0 and d[2] == 0:
             if d[1] < 0:
-                return A_DIG_DOWN if self._floor_ok() else None
+                return envs.A_DIG_DOWN if self._floor_ok() else None
             above = p + (0, 2, 0)
             if self._at(self.m["solid"], above):
-                return A_DIG_UP if self._diggable(above) else None
-            return A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
+                return envs.A_DIG_UP if self._diggable(above) else None
+            return envs.A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
         step = (int(np.sign(d[0])), 0) if abs(d[0]) >= abs(d[2]) else (0, int(np.sign(d[2])))
-        fdir = FACING_DIRS.index(step)
+        fdir = envs.FACING_DIRS.index(step)
         if self.f != fdir:
             return self._turn(fdir)
         fwd = p + np.array((step[0], 0, step[1]))
         for cell in (fwd + (0, 1, 0), fwd):  # head block, then feet block
             if self._at(self.m["solid"], cell):
-                return (A_DIG_FH if cell[1] > p[1] else A_DIG_F) if self._diggable(cell) else None
-        return A_FORWARD if self._at(self.walk, fwd) else None
+                return (envs.A_DIG_FH if cell[1] > p[1] else envs.A_DIG_F) if self._diggable(cell) else None
+        return envs.A_FORWARD if self._at(self.walk, fwd) else None
 
     def _stair_action(self):
         """One action of the staircase in the goal band's direction (facing direction), or None
-        when blocked. A stair step ends with a forward move (a rise when climbing); self.stairs counts them."""
-        p, (dx, dz) = self.c, FACING_DIRS[self.f]
+        when blocked. A stair step ends with a forward move (a rise when climbing); self.stairs
+        counts them."""
+        p, (dx, dz) = self.c, envs.FACING_DIRS[self.f]
         fwd = p + np.array((dx, 0, dz))
         below, above = p + (0, -1, 0), p + (0, 2, 0)
         band = self.goal.band
         if band == 0 and not self.lowered:  # staircase down: dig the floor first
-            return A_DIG_DOWN if self._floor_ok() else None
+            return envs.A_DIG_DOWN if self._floor_ok() else None
         if band == 2:  # climb: clear above the head, pillar up (a vertical shaft)
             if self._at(self.m["solid"], above):
-                return A_DIG_UP if self._diggable(above) else None
-            return A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
+                return envs.A_DIG_UP if self._diggable(above) else None
+            return envs.A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
         for cell in (fwd + (0, 1, 0), fwd):  # 2-high tunnel: head block, then feet block
             if self._at(self.m["solid"], cell):
-                return (A_DIG_FH if cell[1] > p[1] else A_DIG_F) if self._diggable(cell) else None
+                return (envs.A_DIG_FH if cell[1] > p[1] else envs.A_DIG_F) if self._diggable(cell) else None
         if self._at(self.walk, fwd) and not self._at(self.lava, fwd + (0, -1, 0)):
-            return A_FORWARD
+            return envs.A_FORWARD
         return None
 
     def act(self, obs, macro):
@@ -887,7 +900,7 @@ class PathExecutor:
         """World cell of the nearest known wanted ore within ore_reach, or None."""
         r, c = self.ore_reach, self.c[0]
         win = self.grid[c - r:c + r + 1, c - r:c + r + 1, c - r:c + r + 1]
-        for ore, slot in _WANT:
+        for ore, slot in ((envs.DIAMOND, 4), (envs.GOLD, 3), (envs.IRON, 2)):  # id, inventory slot
             if self.inv[slot] > 0:
                 continue
             cells = np.argwhere(win == ore) - r  # (k, 3) offsets from the agent
@@ -977,7 +990,7 @@ class RWMAgent:
         self.H = env.size[1] if env is not None else 32
         self.rng = np.random.default_rng((self.seed, self.episode))
         self.episode += 1
-        self.macro, self.macro_steps, self.taboo, self.hl_steps = None, 0, set(), 0
+        self.macro, self.macro_steps, self.taboo = None, 0, set()
         self.last = None  # last high-level record: graph, macros, valid, slot, metrics
 
     def high_level_obs(self, obs):
@@ -996,7 +1009,6 @@ class RWMAgent:
         if not valid.any():
             return None
         slot = self.chooser.choose(macros, valid, graph, metrics)
-        self.hl_steps += 1
         self.last = {"graph": graph, "macros": macros, "valid": valid, "slot": slot, "metrics": metrics}
         if self.on_choice is not None:
             self.on_choice(self.last)
@@ -1017,22 +1029,17 @@ class RWMAgent:
             if self.macro_steps == 0 or getattr(self.low, "outcome", None) in ("blocked", "unsafe"):
                 self.taboo.add(self.macro.target)
             self.macro = None
-        self.stats["fallback"] += 1  # no usable candidate: forget the taboo, turn (safe), try again
-        self.taboo.clear()
-        return int(self.rng.choice([A_LEFT, A_RIGHT]))
+        self.stats["fallback"] += 1  # no usable candidate: one random move/turn/dig, then try again
+        return int(self.rng.choice([envs.A_FORWARD, envs.A_LEFT, envs.A_RIGHT, envs.A_DIG_F, envs.A_DIG_FH,
+                                    envs.A_UP]))
 
 
 CHOOSERS = ("uniform", "greedy", "learned")
 
 
 # -- high-level world model (Section 3.1, Eq. 2-5) -------------------------------------------------------
-import torch  # noqa: E402
-import torch.nn as nn  # noqa: E402
-import torch.nn.functional as F  # noqa: E402
-
-import gymnasium as gym  # noqa: E402
-from dreamer_lite import (RSSM, Critic, Replay, ReturnNorm, WorldModel, actor_critic_losses,  # noqa: E402
-                          ema_update, mlp, save_checkpoint, symlog)
+torch = _LazyModule("torch")
+gym, dreamer_lite = _LazyModule("gymnasium"), _LazyModule("dreamer_lite")
 
 GRAPH_KEYS = ("node_feat", "node_mask", "edge_index", "edge_feat", "edge_mask")
 A_DIM = len(MACRO_ATTRS)  # a high-level action is fed to the RSSM as its candidate's attributes
@@ -1046,123 +1053,142 @@ def graph_obs(graph, macros, valid, metrics):
             "valid": valid, "metrics": metrics}
 
 
-class GraphEncoder(nn.Module):
-    """Message passing over the embodied graph (Section 2), then masked mean/max pooling: the
-    observation embedding of the RSSM posterior q(z_t | h_t, x_t) (Eq. 4-5).
+@functools.cache
+def _models():
+    """The torch modules of the high level, defined on first use (see _LazyModule); reach them as
+    rwm.GraphEncoder, rwm.GraphHeads, rwm.SlotActor, rwm.HighLevel."""
+    import torch.nn as nn
+    import torch.nn.functional as F
 
-    forward(obs): obs dict with node_feat (..., N, 9), node_mask (..., N), edge_index (..., E, 2)
-    (src, dst), edge_feat (..., E, 3), edge_mask (..., E) -> (..., embed_dim). Each round: messages
-    m_e = MLP([h_src, h_dst, e]) on unmasked edges, summed into dst, h <- h + MLP([h, sum]).
-    Invariant to node order and padding; masked nodes and edges have no influence."""
+    class GraphEncoder(nn.Module):
+        """Message passing over the embodied graph (Section 2), then masked mean/max pooling: the
+        observation embedding of the RSSM posterior q(z_t | h_t, x_t) (Eq. 4-5).
 
-    def __init__(self, units=32, rounds=2, embed_dim=64):
-        super().__init__()
-        self.embed_dim = embed_dim
-        self.node_in = mlp(len(NODE_FEATURES), units, units, 1)
-        self.msg = nn.ModuleList(mlp(2 * units + len(EDGE_FEATURES), units, units, 1) for _ in range(rounds))
-        self.upd = nn.ModuleList(mlp(2 * units, units, units, 1) for _ in range(rounds))
-        self.out = mlp(2 * units, embed_dim, units, 1)
+        forward(obs): obs dict with node_feat (..., N, 9), node_mask (..., N), edge_index (..., E, 2)
+        (src, dst), edge_feat (..., E, 3), edge_mask (..., E) -> (..., embed_dim). Each round: messages
+        m_e = MLP([h_src, h_dst, e]) on unmasked edges, summed into dst, h <- h + MLP([h, sum]).
+        Invariant to node order and padding; masked nodes and edges have no influence."""
 
-    def forward(self, obs):
-        nf = obs["node_feat"]
-        lead, (N, _), E = nf.shape[:-2], nf.shape[-2:], obs["edge_index"].shape[-2]
-        m = obs["node_mask"].reshape(-1, N, 1).float()                     # (B, N, 1)
-        em = obs["edge_mask"].reshape(-1, E, 1).float()                    # (B, E, 1)
-        ei = obs["edge_index"].reshape(-1, E, 2).long()                    # (B, E, 2)
-        ef = symlog(obs["edge_feat"].reshape(-1, E, len(EDGE_FEATURES)).float())
-        h = self.node_in(symlog(nf.reshape(-1, N, nf.shape[-1]).float())) * m  # (B, N, U)
-        U = h.shape[-1]
-        src, dst = ei[..., :1].expand(-1, -1, U), ei[..., 1:].expand(-1, -1, U)  # (B, E, U)
-        for msg, upd in zip(self.msg, self.upd):
-            e = msg(torch.cat([h.gather(1, src), h.gather(1, dst), ef], -1)) * em  # (B, E, U)
-            agg = torch.zeros_like(h).scatter_add(1, dst, e)                       # (B, N, U)
-            h = (h + upd(torch.cat([h, agg], -1))) * m
-        mean = h.sum(1) / m.sum(1).clamp(min=1.0)                                  # (B, U)
-        mx = h.masked_fill(m == 0, -1e4).max(1).values                             # (B, U)
-        return self.out(torch.cat([mean, mx], -1)).reshape(*lead, self.embed_dim)
+        def __init__(self, units=32, rounds=2, embed_dim=64):
+            super().__init__()
+            self.embed_dim = embed_dim
+            self.node_in = dreamer_lite.mlp(len(NODE_FEATURES), units, units, 1)
+            e_in = 2 * units + len(EDGE_FEATURES)
+            self.msg = nn.ModuleList(dreamer_lite.mlp(e_in, units, units, 1) for _ in range(rounds))
+            self.upd = nn.ModuleList(dreamer_lite.mlp(2 * units, units, units, 1) for _ in range(rounds))
+            self.out = dreamer_lite.mlp(2 * units, embed_dim, units, 1)
 
-
-class GraphHeads(nn.Module):
-    """Decoder of the high-level world model: L_graph of Eq. 3 and the action-space proposer (3.1.2).
-
-    L_graph: squared error of the graph metrics (GRAPH_METRICS, see graph_metrics) predicted from
-    the feature (paper: "we design several metrics to describe the graph and reconstruct these").
-    Proposer: from the feature, M candidate attribute vectors (symlog space) and validity logits,
-    so that imagination has candidates; trained on the generated ones (paper silent on its loss:
-    masked squared error on attributes + validity cross-entropy, added to L_pred)."""
-
-    def __init__(self, feat_dim, M, units=64, layers=2):
-        super().__init__()
-        self.M = M
-        self.metrics = mlp(feat_dim, len(GRAPH_METRICS), units, layers)
-        self.proposer = mlp(feat_dim, M * (A_DIM + 1), units, layers)
-
-    def propose(self, feat):
-        """(..., F) -> (attrs (..., M, 15) in symlog space, validity logits (..., M))."""
-        out = self.proposer(feat).reshape(*feat.shape[:-1], self.M, A_DIM + 1)
-        return out[..., :A_DIM], out[..., A_DIM]
-
-    def loss(self, feat, obs):
-        """(B, T, F) features, obs with metrics (B, T, 14), attrs (B, T, M, 15), valid (B, T, M)
-        -> (B, T) L_graph + L_prop. The two parts of the last call stay in self.parts."""
-        l_graph = ((self.metrics(feat) - obs["metrics"]) ** 2).sum(-1)
-        attrs, vlogit = self.propose(feat)
-        valid = obs["valid"].float()
-        l_attr = (((attrs - symlog(obs["attrs"])) ** 2).sum(-1) * valid).sum(-1) / valid.sum(-1).clamp(min=1)
-        l_valid = F.binary_cross_entropy_with_logits(vlogit, valid, reduction="none").sum(-1)
-        self.parts = {"graph": l_graph.mean().item(), "prop": (l_attr + l_valid).mean().item()}
-        return l_graph + l_attr + l_valid
+        def forward(self, obs):
+            nf = obs["node_feat"]
+            lead, (N, _), E = nf.shape[:-2], nf.shape[-2:], obs["edge_index"].shape[-2]
+            m = obs["node_mask"].reshape(-1, N, 1).float()                     # (B, N, 1)
+            em = obs["edge_mask"].reshape(-1, E, 1).float()                    # (B, E, 1)
+            ei = obs["edge_index"].reshape(-1, E, 2).long()                    # (B, E, 2)
+            ef = dreamer_lite.symlog(obs["edge_feat"].reshape(-1, E, len(EDGE_FEATURES)).float())
+            h = self.node_in(dreamer_lite.symlog(nf.reshape(-1, N, nf.shape[-1]).float())) * m  # (B, N, U)
+            U = h.shape[-1]
+            src, dst = ei[..., :1].expand(-1, -1, U), ei[..., 1:].expand(-1, -1, U)  # (B, E, U)
+            for msg, upd in zip(self.msg, self.upd):
+                e = msg(torch.cat([h.gather(1, src), h.gather(1, dst), ef], -1)) * em  # (B, E, U)
+                agg = torch.zeros_like(h).scatter_add(1, dst, e)                       # (B, N, U)
+                h = (h + upd(torch.cat([h, agg], -1))) * m
+            mean = h.sum(1) / m.sum(1).clamp(min=1.0)                                  # (B, U)
+            mx = h.masked_fill(m == 0, -1e4).max(1).values                             # (B, U)
+            return self.out(torch.cat([mean, mx], -1)).reshape(*lead, self.embed_dim)
 
 
-class SlotActor(nn.Module):
-    """High-level actor π(slot | s_t, candidates): scores each candidate's attributes against the
-    latent feature, logit_i = <f(feat), g(symlog(attrs_i))> (two small MLPs, a dot product: cheap
-    for M candidates), and takes a masked softmax over the valid slots (3.1.2: "the nominated nodes
-    and their geometrical attributes serve as the action space"), with unimix among the valid
-    slots (DreamerV3's 1%)."""
+    class GraphHeads(nn.Module):
+        """Decoder of the high-level world model: L_graph of Eq. 3 and the action-space proposer (3.1.2).
 
-    def __init__(self, feat_dim, units=32, unimix=0.01):
-        super().__init__()
-        self.f, self.g = mlp(feat_dim, units, units, 1), mlp(A_DIM, units, units, 1)
-        self.unimix = unimix
+        L_graph: squared error of the graph metrics (GRAPH_METRICS, see graph_metrics) predicted from
+        the feature (paper: "we design several metrics to describe the graph and reconstruct these").
+        Proposer: from the feature, M candidate attribute vectors (symlog space) and validity logits,
+        so that imagination has candidates; trained on the generated ones (paper silent on its loss:
+        masked squared error on attributes + validity cross-entropy, added to L_pred)."""
 
-    def probs(self, feat, attrs, valid, symlog_attrs=False):
-        """feat (..., F), attrs (..., M, 15) (raw, or symlog if symlog_attrs), valid (..., M) bool
-        -> (..., M) probabilities, exactly 0 on invalid slots."""
-        a = attrs if symlog_attrs else symlog(attrs)
-        logits = (self.g(a) @ self.f(feat).unsqueeze(-1))[..., 0]                  # (..., M)
-        logits = logits.masked_fill(~valid, -torch.inf)
-        n = valid.sum(-1, keepdim=True).clamp(min=1)
-        p = (1 - self.unimix) * logits.softmax(-1) + self.unimix * valid.float() / n
-        return torch.where(valid, p, torch.zeros_like(p))
+        def __init__(self, feat_dim, M, units=64, layers=2):
+            super().__init__()
+            self.M = M
+            self.metrics = dreamer_lite.mlp(feat_dim, len(GRAPH_METRICS), units, layers)
+            self.proposer = dreamer_lite.mlp(feat_dim, M * (A_DIM + 1), units, layers)
 
-    def logp_entropy(self, feat, attrs, valid, slot, symlog_attrs=False):
-        """(..., F), (..., M, 15), (..., M), slot (...) long -> (log π(slot), H[π]), each (...)."""
-        p = self.probs(feat, attrs, valid, symlog_attrs)
-        logp = torch.log(p.clamp(min=1e-12))
-        return logp.gather(-1, slot.unsqueeze(-1))[..., 0], -(p * logp).sum(-1)
+        def propose(self, feat):
+            """(..., F) -> (attrs (..., M, 15) in symlog space, validity logits (..., M))."""
+            out = self.proposer(feat).reshape(*feat.shape[:-1], self.M, A_DIM + 1)
+            return out[..., :A_DIM], out[..., A_DIM]
+
+        def loss(self, feat, obs):
+            """(B, T, F) features, obs with metrics (B, T, 14), attrs (B, T, M, 15), valid (B, T, M)
+            -> (B, T) L_graph + L_prop. The two parts of the last call stay in self.parts."""
+            l_graph = ((self.metrics(feat) - obs["metrics"]) ** 2).sum(-1)
+            attrs, vlogit = self.propose(feat)
+            valid = obs["valid"].float()
+            err = ((attrs - dreamer_lite.symlog(obs["attrs"])) ** 2).sum(-1)      # (B, T, M)
+            l_attr = (err * valid).sum(-1) / valid.sum(-1).clamp(min=1)
+            l_valid = F.binary_cross_entropy_with_logits(vlogit, valid, reduction="none").sum(-1)
+            self.parts = {"graph": l_graph.mean().item(), "prop": (l_attr + l_valid).mean().item()}
+            return l_graph + l_attr + l_valid
+
+
+    class SlotActor(nn.Module):
+        """High-level actor π(slot | s_t, candidates): scores each candidate's attributes against the
+        latent feature, logit_i = <f(feat), g(symlog(attrs_i))> (two small MLPs, a dot product: cheap
+        for M candidates), and takes a masked softmax over the valid slots (3.1.2: "the nominated nodes
+        and their geometrical attributes serve as the action space"), with unimix among the valid
+        slots (DreamerV3's 1%)."""
+
+        def __init__(self, feat_dim, units=32, unimix=0.01):
+            super().__init__()
+            self.f = dreamer_lite.mlp(feat_dim, units, units, 1)
+            self.g = dreamer_lite.mlp(A_DIM, units, units, 1)
+            self.unimix = unimix
+
+        def probs(self, feat, attrs, valid, symlog_attrs=False):
+            """feat (..., F), attrs (..., M, 15) (raw, or symlog if symlog_attrs), valid (..., M) bool
+            -> (..., M) probabilities, exactly 0 on invalid slots."""
+            a = attrs if symlog_attrs else dreamer_lite.symlog(attrs)
+            logits = (self.g(a) @ self.f(feat).unsqueeze(-1))[..., 0]                  # (..., M)
+            logits = logits.masked_fill(~valid, -torch.inf)
+            n = valid.sum(-1, keepdim=True).clamp(min=1)
+            p = (1 - self.unimix) * logits.softmax(-1) + self.unimix * valid.float() / n
+            return torch.where(valid, p, torch.zeros_like(p))
+
+        def logp_entropy(self, feat, attrs, valid, slot, symlog_attrs=False):
+            """(..., F), (..., M, 15), (..., M), slot (...) long -> (log π(slot), H[π]), each (...)."""
+            p = self.probs(feat, attrs, valid, symlog_attrs)
+            logp = torch.log(p.clamp(min=1e-12))
+            return logp.gather(-1, slot.unsqueeze(-1))[..., 0], -(p * logp).sum(-1)
+
+
+    class HighLevel(nn.Module):
+        """The learned high level: world model (GraphEncoder -> RSSM -> GraphHeads, reward, continue;
+        dreamer_lite.WorldModel gives Eq. 2-5), SlotActor, Critic and its slow copy, ReturnNorm."""
+
+        def __init__(self, cfg, M):
+            super().__init__()
+            enc = GraphEncoder(cfg.gnn_units, cfg.gnn_rounds, cfg.embed)
+            rssm = dreamer_lite.RSSM(enc.embed_dim, A_DIM, cfg.deter, cfg.groups, cfg.classes, cfg.units)
+            heads = GraphHeads(rssm.feat_dim, M, cfg.units, cfg.layers)
+            self.wm = dreamer_lite.WorldModel(enc, heads, rssm, cfg.units, cfg.layers)
+            self.actor = SlotActor(rssm.feat_dim, cfg.gnn_units)
+            self.critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers)
+            self.slow_critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers).requires_grad_(False)
+            self.slow_critic.load_state_dict(self.critic.state_dict())
+            self.retnorm = dreamer_lite.ReturnNorm()
+
+    return {"GraphEncoder": GraphEncoder, "GraphHeads": GraphHeads, "SlotActor": SlotActor,
+            "HighLevel": HighLevel}
+
+
+def __getattr__(name):  # PEP 562: rwm.HighLevel etc. build the torch modules on first access
+    if name in ("GraphEncoder", "GraphHeads", "SlotActor", "HighLevel"):
+        return _models()[name]
+    raise AttributeError(f"module 'rwm' has no attribute {name!r}")
 
 
 def sample_slot(p, greedy=False):
     """(N, M) probabilities -> (N,) long slots (torch's generator, so seeded runs repeat)."""
     return p.argmax(-1) if greedy else torch.multinomial(p, 1)[:, 0]
-
-
-class HighLevel(nn.Module):
-    """The learned high level: world model (GraphEncoder -> RSSM -> GraphHeads, reward, continue;
-    dreamer_lite.WorldModel gives Eq. 2-5), SlotActor, Critic and its slow copy, ReturnNorm."""
-
-    def __init__(self, cfg, M):
-        super().__init__()
-        enc = GraphEncoder(cfg.gnn_units, cfg.gnn_rounds, cfg.embed)
-        rssm = RSSM(enc.embed_dim, A_DIM, cfg.deter, cfg.groups, cfg.classes, cfg.units)
-        heads = GraphHeads(rssm.feat_dim, M, cfg.units, cfg.layers)
-        self.wm = WorldModel(enc, heads, rssm, cfg.units, cfg.layers)
-        self.actor = SlotActor(rssm.feat_dim, cfg.gnn_units)
-        self.critic = Critic(rssm.feat_dim, cfg.units, cfg.layers)
-        self.slow_critic = Critic(rssm.feat_dim, cfg.units, cfg.layers).requires_grad_(False)
-        self.slow_critic.load_state_dict(self.critic.state_dict())
-        self.retnorm = ReturnNorm()
 
 
 class LearnedChooser:
@@ -1177,14 +1203,14 @@ class LearnedChooser:
         self.prev = torch.zeros(1, A_DIM)  # a_{t-1}: symlog attrs of the last chosen candidate
         self.first = torch.ones(1)
 
-    @torch.no_grad()
     def choose(self, macros, valid, graph, metrics):
         x = {k: torch.as_tensor(v)[None] for k, v in graph_obs(graph, macros, valid, metrics).items()}
         wm = self.hl.wm
-        self.state = wm.rssm.obs_step(self.state, self.prev, wm.encoder(x), self.first)
-        p = self.hl.actor.probs(wm.rssm.feat(self.state), x["attrs"], x["valid"])  # (1, M)
+        with torch.no_grad():
+            self.state = wm.rssm.obs_step(self.state, self.prev, wm.encoder(x), self.first)
+            p = self.hl.actor.probs(wm.rssm.feat(self.state), x["attrs"], x["valid"])  # (1, M)
         slot = int(sample_slot(p, self.greedy)[0])
-        self.prev, self.first = symlog(x["attrs"][:, slot]), torch.zeros(1)
+        self.prev, self.first = dreamer_lite.symlog(x["attrs"][:, slot]), torch.zeros(1)
         return slot
 
 
@@ -1221,7 +1247,7 @@ def _step(opt, loss, params, clip):
         raise FloatingPointError(f"loss is {loss.item()}")
     opt.zero_grad(set_to_none=True)
     loss.backward()
-    nn.utils.clip_grad_norm_(params, clip)
+    torch.nn.utils.clip_grad_norm_(params, clip)
     opt.step()
 
 
@@ -1246,11 +1272,12 @@ def update(hl, opts, batch, cfg):
     feat, _, reward, cont = hl.wm.imagine(start, policy, cfg.horizon)  # (H + 1, N, F), (H, N) x 2
     attrs, valid, slot = (torch.stack(v) for v in zip(*picks))
     logp, ent = hl.actor.logp_entropy(feat[:-1], attrs, valid, slot, symlog_attrs=True)  # (H, N)
-    a_loss, c_loss, ac = actor_critic_losses(feat, logp, ent, reward, cont, hl.critic, hl.slow_critic,
-                                             hl.retnorm, cfg.gamma, cfg.lam, cfg.entropy)
+    a_loss, c_loss, ac = dreamer_lite.actor_critic_losses(feat, logp, ent, reward, cont, hl.critic,
+                                                          hl.slow_critic, hl.retnorm, cfg.gamma, cfg.lam,
+                                                          cfg.entropy)
     _step(opts["actor"], a_loss, hl.actor.parameters(), 100.0)
     _step(opts["critic"], c_loss, hl.critic.parameters(), 100.0)
-    ema_update(hl.slow_critic, hl.critic, 0.02)
+    dreamer_lite.ema_update(hl.slow_critic, hl.critic, 0.02)
     return {**stats, **ac}
 
 
@@ -1295,9 +1322,9 @@ def train(cfg):
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     gcfg = GraphConfig()
-    hl = HighLevel(cfg, 2 * gcfg.H_b * gcfg.K)
+    hl = _models()["HighLevel"](cfg, 2 * gcfg.H_b * gcfg.K)
     opts = make_optimisers(hl, cfg)
-    replay = Replay(cfg.replay_size, 1, rng)
+    replay = dreamer_lite.Replay(cfg.replay_size, 1, rng)
     n = {"episode": 0, "env_step": 0, "hl_step": 0, "updates": 0, "wall": 0.0}
     if cfg.resume:
         if not os.path.exists(ckpt):
@@ -1331,7 +1358,7 @@ def train(cfg):
 
     def on_choice(rec):  # one high-level step: store it, train, draw the graph now and then
         add_row(graph_obs(rec["graph"], rec["macros"], rec["valid"], rec["metrics"]))
-        pend["prev"] = symlog(torch.as_tensor(rec["macros"].attrs[rec["slot"]])).numpy()
+        pend["prev"] = dreamer_lite.symlog(torch.as_tensor(rec["macros"].attrs[rec["slot"]])).numpy()
         n["hl_step"] += 1
         if learn and replay.size >= cfg.prefill and n["hl_step"] % cfg.train_every == 0:
             losses.append(update(hl, opts, to_batch(replay.sample(cfg.batch_size, cfg.seq_len)), cfg))
@@ -1345,12 +1372,14 @@ def train(cfg):
     env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps)
 
     def checkpoint():
-        save_checkpoint(ckpt, {"hl": hl.state_dict(), **{"opt_" + k: o.state_dict() for k, o in opts.items()},
+        opt_states = {"opt_" + k: o.state_dict() for k, o in opts.items()}
+        dreamer_lite.save_checkpoint(ckpt, {"hl": hl.state_dict(), **opt_states,
                                "replay": replay.state_dict(), "np_rng": rng.bit_generator.state,
                                "torch_rng": torch.get_rng_state(), "counters": dict(n),
                                "config": dataclasses.asdict(cfg)})
 
-    bar = None if cfg.quiet else tqdm.tqdm(total=cfg.steps, initial=min(n["env_step"], cfg.steps), unit="step")
+    bar = None if cfg.quiet else tqdm.tqdm(total=cfg.steps, initial=min(n["env_step"], cfg.steps),
+                                           unit="step")
     t0 = time.time() - n["wall"]
     try:
         while n["env_step"] < cfg.steps:
@@ -1406,11 +1435,13 @@ def evaluate_run(cfg, hl, path):
     torch.manual_seed(cfg.eval_seed)
     agent = RWMAgent(make_chooser(cfg.chooser, hl, cfg.eval_seed), seed=cfg.eval_seed)
     t = time.time()
-    ev = envs.evaluate(agent, "diamond", cfg.eval_episodes, cfg.eval_seed, cfg.max_steps, end_on_success=False)
+    ev = envs.evaluate(agent, "diamond", cfg.eval_episodes, cfg.eval_seed, cfg.max_steps,
+                       end_on_success=False)
     out = {"chooser": cfg.chooser, "episodes": cfg.eval_episodes, "seeds": [cfg.eval_seed,
            cfg.eval_seed + cfg.eval_episodes - 1], "max_steps": cfg.max_steps, "wall_s": time.time() - t,
            "table1": envs.ladder_metrics(ev["per_episode"]),
-           "death_causes": dict(collections.Counter(e["death_cause"] for e in ev["per_episode"] if e["died"])),
+           "death_causes": dict(collections.Counter(e["death_cause"] for e in ev["per_episode"]
+                                                    if e["died"])),
            "macro_outcomes": dict(agent.stats)}
     with open(path, "w") as f:
         json.dump(out, f, indent=1)
@@ -1462,7 +1493,8 @@ def stitch_gif(run_dir, fps=2):
     from PIL import Image
     pngs = sorted(glob.glob(os.path.join(run_dir, "graph_*.png")))
     if pngs:
-        envs.save_gif([np.asarray(Image.open(p).convert("RGB")) for p in pngs], os.path.join(run_dir, "graph.gif"), fps)
+        frames = [np.asarray(Image.open(p).convert("RGB")) for p in pngs]
+        envs.save_gif(frames, os.path.join(run_dir, "graph.gif"), fps)
 
 
 # -- main ------------------------------------------------------------------------------------------------
@@ -1471,11 +1503,12 @@ def parse_config(argv=None):
     a clear argparse error."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in dataclasses.fields(Config):
-        flag, h = "--" + f.name.replace("_", "-"), f"{f.metadata['help']} (default: {f.default})".replace("%", "%%")
+        flag = "--" + f.name.replace("_", "-")
+        h = f"{f.metadata['help']} (default: {f.default})".replace("%", "%%")
         if f.type in ("bool", bool):
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=h)
         else:
-            kind = {"int": int, "float": float, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
+            kind = {"int": int, "float": float, "str": str}[getattr(f.type, "__name__", f.type)]
             p.add_argument(flag, type=kind, default=f.default, help=h,
                            choices=CHOOSERS if f.name == "chooser" else None)
     cfg = Config(**vars(p.parse_args(argv)))
