@@ -249,15 +249,21 @@ def sweep_configs(sweep_dir, methods, worlds, animates, variants, seeds, steps, 
             for m in methods for w in worlds for an in animates for v in variants for s in range(seeds)]
 
 
+def _done(cfg):
+    return os.path.exists(os.path.join(run_dir(cfg), "summary.json"))
+
+
 def _run_quietly(cfg):
-    torch.set_num_threads(cfg.threads)
-    run_one(cfg)
+    if not _done(cfg):  # another sweep on the same folder may have finished it meanwhile
+        torch.set_num_threads(cfg.threads)
+        run_one(cfg)
     return run_dir(cfg)
 
 
 def run_sweep(configs, workers=1, ray_address=None):
-    """Run the configs whose summary.json is missing, in `workers` processes (or on a Ray cluster)."""
-    todo = [c for c in configs if not os.path.exists(os.path.join(run_dir(c), "summary.json"))]
+    """Run the configs whose summary.json is missing, in `workers` processes (or on a Ray cluster), seed by
+    seed (every method and cell of seed 0 first), so an interrupted sweep leaves complete seeds to aggregate."""
+    todo = sorted((c for c in configs if not _done(c)), key=lambda c: c.seed)
     print(f"{len(configs) - len(todo)} runs done, {len(todo)} to go")
     if not todo:
         return
@@ -276,9 +282,9 @@ def run_sweep(configs, workers=1, ray_address=None):
 
 
 def load_results(configs):
-    """Per run: its identity, summary, validation curve of the animate behaviour and attention log."""
+    """Per finished run: its identity, summary, validation curve of the animate behaviour and attention log."""
     results = []
-    for c in configs:
+    for c in filter(_done, configs):
         d = run_dir(c)
         with open(os.path.join(d, "summary.json")) as f:
             summary = json.load(f)
@@ -441,6 +447,7 @@ def compare_main(argv):
     p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                    help="run the pool on Ray (a local instance, or the cluster at ADDRESS); needs `pip install ray`")
     p.add_argument("--out", default="runs/baselines/compare", help="sweep folder")
+    p.add_argument("--no-run", action="store_true", help="only aggregate the runs that have finished")
     args = p.parse_args(argv)
     spec = dict(SWEEP_PRESETS["paper" if args.paper else "quick"])
     if not (args.quick or args.paper) and not all(getattr(args, k) for k in ("methods", "worlds", "animates", "seeds", "steps")):
@@ -453,8 +460,10 @@ def compare_main(argv):
     if spec["seeds"] < 1 or spec["steps"] < 1 or args.workers < 1:
         p.error("--seeds, --steps and --workers must be >= 1")
     configs = sweep_configs(args.out, eval_every=min(args.eval_every, spec["steps"]), **spec)
-    run_sweep(configs, args.workers, args.ray)
+    if not args.no_run:
+        run_sweep(configs, args.workers, args.ray)
     results = load_results(configs)
+    print(f"aggregating {len(results)} of {len(configs)} runs")
     md = tables_markdown(results)
     with open(os.path.join(args.out, "tables.md"), "w") as f:
         f.write(md)

@@ -124,6 +124,34 @@ def test_tiny_sweep_writes_tables_and_skips_done_runs(tmp_path, capsys):
     assert "0 runs done, 4 to go" in capsys.readouterr().out
     bl.compare_main(argv)
     assert "4 runs done, 0 to go" in capsys.readouterr().out
+    os.remove(tmp_path / "adversarial" / "mixture_chasing_s1" / "summary.json")  # as if interrupted
+    bl.compare_main(argv + ["--no-run"])
+    out = capsys.readouterr().out
+    assert "aggregating 3 of 4 runs" in out and "to go" not in out
+
+
+def test_sweep_runs_seed_by_seed(tmp_path, monkeypatch):
+    order = []
+    monkeypatch.setattr(bl, "_run_quietly", lambda c: order.append((c.seed, c.method)))
+
+    class SerialPool:  # the worker pool, in this process
+        def __init__(self, n):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def imap_unordered(self, f, xs):
+            return map(f, xs)
+
+    import multiprocessing as mp
+    monkeypatch.setattr(mp, "get_context", lambda kind: type("Ctx", (), {"Pool": SerialPool}))
+    configs = bl.sweep_configs(str(tmp_path), ("gamma", "random"), ("mixture",), ("chasing",), ("det",), 2, 10)
+    bl.run_sweep(configs, workers=2)
+    assert order == [(0, "gamma"), (0, "random"), (1, "gamma"), (1, "random")]
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is optional (pip install ray)")
