@@ -4,7 +4,7 @@ dynamic embodied graph constructor, Eq. 6-10), 3.1.2 (the graph-guided macro-act
 Eq. 11), 3.1 (the high-level world model, Eq. 2-5) and 3.2 (the low-level behaviour model).
 
 Part 1 (graph, macro-actions) is numpy only and does not touch the environment: the block-id ->
-semantic class table comes in as an argument (VoxelMine's is envs.SEMANTIC). Part 2 is the agent on
+semantic class table comes in as an argument (VoxelMine's is envs.SEMANTIC), so it copies out alone. Part 2 is the agent on
 VoxelMine: the low-level executor (3.2), the high-level choosers and the RWMAgent loop, the
 high-level world model and actor-critic on dreamer_lite's RSSM and losses, training, evaluation
 (Table 1: SR / SL / SVR) and the CLI.
@@ -21,13 +21,19 @@ import collections
 import csv
 import dataclasses
 import functools
-import importlib
 import json
 import os
 import time
 
+import gymnasium as gym
 import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
 import tqdm
+
+import dreamer_lite
+import envs
 
 
 # -- config ---------------------------------------------------------------------------------------
@@ -575,19 +581,6 @@ def macro_of(macros, slot):
                  int(macros.band[slot]))
 
 
-class _LazyModule:
-    """A module imported on first attribute access, so that `import rwm` stays numpy-only (part 1
-    is meant to be copied alone); part 2 pulls in envs, torch and dreamer_lite when it is used."""
-
-    def __init__(self, name):
-        self._name = name
-
-    def __getattr__(self, attr):
-        return getattr(importlib.import_module(self._name), attr)
-
-
-envs = _LazyModule("envs")  # part 2 is VoxelMine's: its actions, blocks and evaluation
-
 # -- low-level behaviour model (3.2) ---------------------------------------------------------------
 # Interface of a low level (3.2: "any of the existing policy models", plug-and-play):
 #   reset()                      new episode
@@ -613,22 +606,22 @@ def path_field(goal, walk, clear, start, max_iter=96):
     start is reached (all cells nearer the goal are then final). Returns dist (S, S, S) float32,
     inf where not reached."""
     dist = np.full(goal.shape, np.inf, np.float32)
-    F = goal & walk
-    seen = F.copy()
-    dist[F] = 0
+    wave = goal & walk
+    seen = wave.copy()
+    dist[wave] = 0
     for k in range(1, max_iter + 1):
-        if not F.any() or seen[tuple(start)]:
+        if not wave.any() or seen[tuple(start)]:
             break
-        to_walk = np.zeros_like(F)   # predecessors that must be walkable: flat or step down
-        to_clear = np.zeros_like(F)  # predecessors that must be clear: step up
-        Fc = F & clear
+        to_walk = np.zeros_like(wave)   # predecessors that must be walkable: flat or step down
+        to_clear = np.zeros_like(wave)  # predecessors that must be clear: step up
+        wave_c = wave & clear
         for dx, dz in H4:  # out[p] |= a[p + m]  <=>  shift by -m
-            _or_shifted(to_walk, F, (-dx, 0, -dz))
-            _or_shifted(to_walk, Fc, (-dx, 1, -dz))    # p -> p + (dx, -1, dz), a step down
-            _or_shifted(to_clear, F, (-dx, -1, -dz))   # p -> p + (dx, 1, dz), a step up
-        F = ((walk & to_walk) | (clear & to_clear)) & ~seen
-        seen |= F
-        dist[F] = k
+            _or_shifted(to_walk, wave, (-dx, 0, -dz))
+            _or_shifted(to_walk, wave_c, (-dx, 1, -dz))    # p -> p + (dx, -1, dz), a step down
+            _or_shifted(to_clear, wave, (-dx, -1, -dz))   # p -> p + (dx, 1, dz), a step up
+        wave = ((walk & to_walk) | (clear & to_clear)) & ~seen
+        seen |= wave
+        dist[wave] = k
     return dist
 
 
@@ -698,7 +691,7 @@ class PathExecutor:
         return envs.A_RIGHT if (fdir - self.f) % 4 in (1, 2) else envs.A_LEFT
 
     # -- one macro ----------------------------------------------------------------------------------
-    def _start(self, macro, obs):
+    def _start(self, macro):
         self.macro, self.steps, self.phase, self.outcome = macro, 0, "walk", None
         self._set_goal(macro)
 
@@ -834,7 +827,7 @@ class PathExecutor:
         """(action, done) for this step of `macro` (see the interface above)."""
         self._views(obs)
         if macro is not self.macro:
-            self._start(macro, obs)
+            self._start(macro)
         pos = np.asarray(obs["position"], np.int64)
         self.steps += 1
         if self.steps > self.budget:
@@ -1038,9 +1031,6 @@ CHOOSERS = ("uniform", "greedy", "learned")
 
 
 # -- high-level world model (Section 3.1, Eq. 2-5) -------------------------------------------------------
-torch = _LazyModule("torch")
-gym, dreamer_lite = _LazyModule("gymnasium"), _LazyModule("dreamer_lite")
-
 GRAPH_KEYS = ("node_feat", "node_mask", "edge_index", "edge_feat", "edge_mask")
 A_DIM = len(MACRO_ATTRS)  # a high-level action is fed to the RSSM as its candidate's attributes
 
@@ -1048,142 +1038,125 @@ A_DIM = len(MACRO_ATTRS)  # a high-level action is fed to the RSSM as its candid
 def graph_obs(graph, macros, valid, metrics):
     """One high-level observation x_t as numpy arrays: the graph tensors (GRAPH_KEYS), the
     candidates (attrs (M, 15), valid (M,)) and the L_graph targets (metrics (14,))."""
-    return {"node_feat": graph.node_feat, "node_mask": graph.node_mask, "edge_index": graph.edge_index,
-            "edge_feat": graph.edge_feat, "edge_mask": graph.edge_mask, "attrs": macros.attrs,
-            "valid": valid, "metrics": metrics}
+    return {**{k: getattr(graph, k) for k in GRAPH_KEYS}, "attrs": macros.attrs, "valid": valid,
+            "metrics": metrics}
 
 
-@functools.cache
-def _models():
-    """The torch modules of the high level, defined on first use (see _LazyModule); reach them as
-    rwm.GraphEncoder, rwm.GraphHeads, rwm.SlotActor, rwm.HighLevel."""
-    import torch.nn as nn
-    import torch.nn.functional as F
+class GraphEncoder(nn.Module):
+    """Message passing over the embodied graph (Section 2), then masked mean/max pooling: the
+    observation embedding of the RSSM posterior q(z_t | h_t, x_t) (Eq. 4-5).
 
-    class GraphEncoder(nn.Module):
-        """Message passing over the embodied graph (Section 2), then masked mean/max pooling: the
-        observation embedding of the RSSM posterior q(z_t | h_t, x_t) (Eq. 4-5).
+    forward(obs): obs dict with node_feat (..., N, 9), node_mask (..., N), edge_index (..., E, 2)
+    (src, dst), edge_feat (..., E, 3), edge_mask (..., E) -> (..., embed_dim). Each round: messages
+    m_e = MLP([h_src, h_dst, e]) on unmasked edges, summed into dst, h <- h + MLP([h, sum]).
+    Invariant to node order and padding; masked nodes and edges have no influence."""
 
-        forward(obs): obs dict with node_feat (..., N, 9), node_mask (..., N), edge_index (..., E, 2)
-        (src, dst), edge_feat (..., E, 3), edge_mask (..., E) -> (..., embed_dim). Each round: messages
-        m_e = MLP([h_src, h_dst, e]) on unmasked edges, summed into dst, h <- h + MLP([h, sum]).
-        Invariant to node order and padding; masked nodes and edges have no influence."""
+    def __init__(self, units=32, rounds=2, embed_dim=64):
+        super().__init__()
+        self.embed_dim = embed_dim
+        self.node_in = dreamer_lite.mlp(len(NODE_FEATURES), units, units, 1)
+        e_in = 2 * units + len(EDGE_FEATURES)
+        self.msg = nn.ModuleList(dreamer_lite.mlp(e_in, units, units, 1) for _ in range(rounds))
+        self.upd = nn.ModuleList(dreamer_lite.mlp(2 * units, units, units, 1) for _ in range(rounds))
+        self.out = dreamer_lite.mlp(2 * units, embed_dim, units, 1)
 
-        def __init__(self, units=32, rounds=2, embed_dim=64):
-            super().__init__()
-            self.embed_dim = embed_dim
-            self.node_in = dreamer_lite.mlp(len(NODE_FEATURES), units, units, 1)
-            e_in = 2 * units + len(EDGE_FEATURES)
-            self.msg = nn.ModuleList(dreamer_lite.mlp(e_in, units, units, 1) for _ in range(rounds))
-            self.upd = nn.ModuleList(dreamer_lite.mlp(2 * units, units, units, 1) for _ in range(rounds))
-            self.out = dreamer_lite.mlp(2 * units, embed_dim, units, 1)
-
-        def forward(self, obs):
-            nf = obs["node_feat"]
-            lead, (N, _), E = nf.shape[:-2], nf.shape[-2:], obs["edge_index"].shape[-2]
-            m = obs["node_mask"].reshape(-1, N, 1).float()                     # (B, N, 1)
-            em = obs["edge_mask"].reshape(-1, E, 1).float()                    # (B, E, 1)
-            ei = obs["edge_index"].reshape(-1, E, 2).long()                    # (B, E, 2)
-            ef = dreamer_lite.symlog(obs["edge_feat"].reshape(-1, E, len(EDGE_FEATURES)).float())
-            h = self.node_in(dreamer_lite.symlog(nf.reshape(-1, N, nf.shape[-1]).float())) * m  # (B, N, U)
-            U = h.shape[-1]
-            src, dst = ei[..., :1].expand(-1, -1, U), ei[..., 1:].expand(-1, -1, U)  # (B, E, U)
-            for msg, upd in zip(self.msg, self.upd):
-                e = msg(torch.cat([h.gather(1, src), h.gather(1, dst), ef], -1)) * em  # (B, E, U)
-                agg = torch.zeros_like(h).scatter_add(1, dst, e)                       # (B, N, U)
-                h = (h + upd(torch.cat([h, agg], -1))) * m
-            mean = h.sum(1) / m.sum(1).clamp(min=1.0)                                  # (B, U)
-            mx = h.masked_fill(m == 0, -1e4).max(1).values                             # (B, U)
-            return self.out(torch.cat([mean, mx], -1)).reshape(*lead, self.embed_dim)
+    def forward(self, obs):
+        nf = obs["node_feat"]
+        lead, (N, _), E = nf.shape[:-2], nf.shape[-2:], obs["edge_index"].shape[-2]
+        m = obs["node_mask"].reshape(-1, N, 1).float()                     # (B, N, 1)
+        em = obs["edge_mask"].reshape(-1, E, 1).float()                    # (B, E, 1)
+        ei = obs["edge_index"].reshape(-1, E, 2).long()                    # (B, E, 2)
+        ef = dreamer_lite.symlog(obs["edge_feat"].reshape(-1, E, len(EDGE_FEATURES)).float())
+        h = self.node_in(dreamer_lite.symlog(nf.reshape(-1, N, nf.shape[-1]).float())) * m  # (B, N, U)
+        U = h.shape[-1]
+        src, dst = ei[..., :1].expand(-1, -1, U), ei[..., 1:].expand(-1, -1, U)  # (B, E, U)
+        for msg, upd in zip(self.msg, self.upd):
+            e = msg(torch.cat([h.gather(1, src), h.gather(1, dst), ef], -1)) * em  # (B, E, U)
+            agg = torch.zeros_like(h).scatter_add(1, dst, e)                       # (B, N, U)
+            h = (h + upd(torch.cat([h, agg], -1))) * m
+        mean = h.sum(1) / m.sum(1).clamp(min=1.0)                                  # (B, U)
+        mx = h.masked_fill(m == 0, -1e4).max(1).values                             # (B, U)
+        return self.out(torch.cat([mean, mx], -1)).reshape(*lead, self.embed_dim)
 
 
-    class GraphHeads(nn.Module):
-        """Decoder of the high-level world model: L_graph of Eq. 3 and the action-space proposer (3.1.2).
+class GraphHeads(nn.Module):
+    """Decoder of the high-level world model: L_graph of Eq. 3 and the action-space proposer (3.1.2).
 
-        L_graph: squared error of the graph metrics (GRAPH_METRICS, see graph_metrics) predicted from
-        the feature (paper: "we design several metrics to describe the graph and reconstruct these").
-        Proposer: from the feature, M candidate attribute vectors (symlog space) and validity logits,
-        so that imagination has candidates; trained on the generated ones (paper silent on its loss:
-        masked squared error on attributes + validity cross-entropy, added to L_pred)."""
+    L_graph: squared error of the graph metrics (GRAPH_METRICS, see graph_metrics) predicted from
+    the feature (paper: "we design several metrics to describe the graph and reconstruct these").
+    Proposer: from the feature, M candidate attribute vectors (symlog space) and validity logits,
+    so that imagination has candidates; trained on the generated ones (paper silent on its loss:
+    masked squared error on attributes + validity cross-entropy, added to L_pred)."""
 
-        def __init__(self, feat_dim, M, units=64, layers=2):
-            super().__init__()
-            self.M = M
-            self.metrics = dreamer_lite.mlp(feat_dim, len(GRAPH_METRICS), units, layers)
-            self.proposer = dreamer_lite.mlp(feat_dim, M * (A_DIM + 1), units, layers)
+    def __init__(self, feat_dim, M, units=64, layers=2):
+        super().__init__()
+        self.M = M
+        self.metrics = dreamer_lite.mlp(feat_dim, len(GRAPH_METRICS), units, layers)
+        self.proposer = dreamer_lite.mlp(feat_dim, M * (A_DIM + 1), units, layers)
 
-        def propose(self, feat):
-            """(..., F) -> (attrs (..., M, 15) in symlog space, validity logits (..., M))."""
-            out = self.proposer(feat).reshape(*feat.shape[:-1], self.M, A_DIM + 1)
-            return out[..., :A_DIM], out[..., A_DIM]
+    def propose(self, feat):
+        """(..., F) -> (attrs (..., M, 15) in symlog space, validity logits (..., M))."""
+        out = self.proposer(feat).reshape(*feat.shape[:-1], self.M, A_DIM + 1)
+        return out[..., :A_DIM], out[..., A_DIM]
 
-        def loss(self, feat, obs):
-            """(B, T, F) features, obs with metrics (B, T, 14), attrs (B, T, M, 15), valid (B, T, M)
-            -> (B, T) L_graph + L_prop. The two parts of the last call stay in self.parts."""
-            l_graph = ((self.metrics(feat) - obs["metrics"]) ** 2).sum(-1)
-            attrs, vlogit = self.propose(feat)
-            valid = obs["valid"].float()
-            err = ((attrs - dreamer_lite.symlog(obs["attrs"])) ** 2).sum(-1)      # (B, T, M)
-            l_attr = (err * valid).sum(-1) / valid.sum(-1).clamp(min=1)
-            l_valid = F.binary_cross_entropy_with_logits(vlogit, valid, reduction="none").sum(-1)
-            self.parts = {"graph": l_graph.mean().item(), "prop": (l_attr + l_valid).mean().item()}
-            return l_graph + l_attr + l_valid
-
-
-    class SlotActor(nn.Module):
-        """High-level actor π(slot | s_t, candidates): scores each candidate's attributes against the
-        latent feature, logit_i = <f(feat), g(symlog(attrs_i))> (two small MLPs, a dot product: cheap
-        for M candidates), and takes a masked softmax over the valid slots (3.1.2: "the nominated nodes
-        and their geometrical attributes serve as the action space"), with unimix among the valid
-        slots (DreamerV3's 1%)."""
-
-        def __init__(self, feat_dim, units=32, unimix=0.01):
-            super().__init__()
-            self.f = dreamer_lite.mlp(feat_dim, units, units, 1)
-            self.g = dreamer_lite.mlp(A_DIM, units, units, 1)
-            self.unimix = unimix
-
-        def probs(self, feat, attrs, valid, symlog_attrs=False):
-            """feat (..., F), attrs (..., M, 15) (raw, or symlog if symlog_attrs), valid (..., M) bool
-            -> (..., M) probabilities, exactly 0 on invalid slots."""
-            a = attrs if symlog_attrs else dreamer_lite.symlog(attrs)
-            logits = (self.g(a) @ self.f(feat).unsqueeze(-1))[..., 0]                  # (..., M)
-            logits = logits.masked_fill(~valid, -torch.inf)
-            n = valid.sum(-1, keepdim=True).clamp(min=1)
-            p = (1 - self.unimix) * logits.softmax(-1) + self.unimix * valid.float() / n
-            return torch.where(valid, p, torch.zeros_like(p))
-
-        def logp_entropy(self, feat, attrs, valid, slot, symlog_attrs=False):
-            """(..., F), (..., M, 15), (..., M), slot (...) long -> (log π(slot), H[π]), each (...)."""
-            p = self.probs(feat, attrs, valid, symlog_attrs)
-            logp = torch.log(p.clamp(min=1e-12))
-            return logp.gather(-1, slot.unsqueeze(-1))[..., 0], -(p * logp).sum(-1)
+    def loss(self, feat, obs):
+        """(B, T, F) features, obs with metrics (B, T, 14), attrs (B, T, M, 15), valid (B, T, M)
+        -> (B, T) L_graph + L_prop. The two parts of the last call stay in self.parts."""
+        l_graph = ((self.metrics(feat) - obs["metrics"]) ** 2).sum(-1)
+        attrs, vlogit = self.propose(feat)
+        valid = obs["valid"].float()
+        err = ((attrs - dreamer_lite.symlog(obs["attrs"])) ** 2).sum(-1)      # (B, T, M)
+        l_attr = (err * valid).sum(-1) / valid.sum(-1).clamp(min=1)
+        l_valid = F.binary_cross_entropy_with_logits(vlogit, valid, reduction="none").sum(-1)
+        self.parts = {"graph": l_graph.mean().item(), "prop": (l_attr + l_valid).mean().item()}
+        return l_graph + l_attr + l_valid
 
 
-    class HighLevel(nn.Module):
-        """The learned high level: world model (GraphEncoder -> RSSM -> GraphHeads, reward, continue;
-        dreamer_lite.WorldModel gives Eq. 2-5), SlotActor, Critic and its slow copy, ReturnNorm."""
+class SlotActor(nn.Module):
+    """High-level actor π(slot | s_t, candidates): scores each candidate's attributes against the
+    latent feature, logit_i = <f(feat), g(symlog(attrs_i))> (two small MLPs, a dot product: cheap
+    for M candidates), and takes a masked softmax over the valid slots (3.1.2: "the nominated nodes
+    and their geometrical attributes serve as the action space"), with unimix among the valid
+    slots (DreamerV3's 1%)."""
 
-        def __init__(self, cfg, M):
-            super().__init__()
-            enc = GraphEncoder(cfg.gnn_units, cfg.gnn_rounds, cfg.embed)
-            rssm = dreamer_lite.RSSM(enc.embed_dim, A_DIM, cfg.deter, cfg.groups, cfg.classes, cfg.units)
-            heads = GraphHeads(rssm.feat_dim, M, cfg.units, cfg.layers)
-            self.wm = dreamer_lite.WorldModel(enc, heads, rssm, cfg.units, cfg.layers)
-            self.actor = SlotActor(rssm.feat_dim, cfg.gnn_units)
-            self.critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers)
-            self.slow_critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers).requires_grad_(False)
-            self.slow_critic.load_state_dict(self.critic.state_dict())
-            self.retnorm = dreamer_lite.ReturnNorm()
+    def __init__(self, feat_dim, units=32, unimix=0.01):
+        super().__init__()
+        self.f = dreamer_lite.mlp(feat_dim, units, units, 1)
+        self.g = dreamer_lite.mlp(A_DIM, units, units, 1)
+        self.unimix = unimix
 
-    return {"GraphEncoder": GraphEncoder, "GraphHeads": GraphHeads, "SlotActor": SlotActor,
-            "HighLevel": HighLevel}
+    def probs(self, feat, attrs, valid, symlog_attrs=False):
+        """feat (..., F), attrs (..., M, 15) (raw, or symlog if symlog_attrs), valid (..., M) bool
+        -> (..., M) probabilities, exactly 0 on invalid slots."""
+        a = attrs if symlog_attrs else dreamer_lite.symlog(attrs)
+        logits = (self.g(a) @ self.f(feat).unsqueeze(-1))[..., 0]                  # (..., M)
+        logits = logits.masked_fill(~valid, -torch.inf)
+        n = valid.sum(-1, keepdim=True).clamp(min=1)
+        p = (1 - self.unimix) * logits.softmax(-1) + self.unimix * valid.float() / n
+        return torch.where(valid, p, torch.zeros_like(p))
+
+    def logp_entropy(self, feat, attrs, valid, slot, symlog_attrs=False):
+        """(..., F), (..., M, 15), (..., M), slot (...) long -> (log π(slot), H[π]), each (...)."""
+        p = self.probs(feat, attrs, valid, symlog_attrs)
+        logp = torch.log(p.clamp(min=1e-12))
+        return logp.gather(-1, slot.unsqueeze(-1))[..., 0], -(p * logp).sum(-1)
 
 
-def __getattr__(name):  # PEP 562: rwm.HighLevel etc. build the torch modules on first access
-    if name in ("GraphEncoder", "GraphHeads", "SlotActor", "HighLevel"):
-        return _models()[name]
-    raise AttributeError(f"module 'rwm' has no attribute {name!r}")
+class HighLevel(nn.Module):
+    """The learned high level: world model (GraphEncoder -> RSSM -> GraphHeads, reward, continue;
+    dreamer_lite.WorldModel gives Eq. 2-5), SlotActor, Critic and its slow copy, ReturnNorm."""
+
+    def __init__(self, cfg, M):
+        super().__init__()
+        enc = GraphEncoder(cfg.gnn_units, cfg.gnn_rounds, cfg.embed)
+        rssm = dreamer_lite.RSSM(enc.embed_dim, A_DIM, cfg.deter, cfg.groups, cfg.classes, cfg.units)
+        heads = GraphHeads(rssm.feat_dim, M, cfg.units, cfg.layers)
+        self.wm = dreamer_lite.WorldModel(enc, heads, rssm, cfg.units, cfg.layers)
+        self.actor = SlotActor(rssm.feat_dim, cfg.gnn_units)
+        self.critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers)
+        self.slow_critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers).requires_grad_(False)
+        self.slow_critic.load_state_dict(self.critic.state_dict())
+        self.retnorm = dreamer_lite.ReturnNorm()
 
 
 def sample_slot(p, greedy=False):
@@ -1322,7 +1295,7 @@ def train(cfg):
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     gcfg = GraphConfig()
-    hl = _models()["HighLevel"](cfg, 2 * gcfg.H_b * gcfg.K)
+    hl = HighLevel(cfg, 2 * gcfg.H_b * gcfg.K)
     opts = make_optimisers(hl, cfg)
     replay = dreamer_lite.Replay(cfg.replay_size, 1, rng)
     n = {"episode": 0, "env_step": 0, "hl_step": 0, "updates": 0, "wall": 0.0}

@@ -428,11 +428,6 @@ def test_constructor_keeps_reachable_memory_while_walking_a_corridor():
     assert not gc.reachable.any() and (gc.roi.grid == UNK).all()
 
 
-def test_rwm_imports_without_env_or_torch():
-    code = "import sys, rwm; assert 'envs' not in sys.modules and 'torch' not in sys.modules"
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=rwm.__file__.rsplit("/", 1)[0])
-
-
 # -- benchmark ---------------------------------------------------------------------------------------
 @pytest.mark.bench
 def test_bench_constructor_time_per_step():

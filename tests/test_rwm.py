@@ -1,0 +1,291 @@
+"""Tests of rwm.py's low-level executor (RWM paper 3.2), agent loop and choosers, the high-level
+world model and actor (Eq. 2-5, 3.1.2) and the CLI, on small hand-made worlds and tiny models."""
+import collections
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+import dreamer_lite
+import envs
+import rwm
+from envs import AIR, BEDROCK, LAVA, STONE
+
+FLOOR = 4  # hand-made worlds: stone y 1..4, the agent's feet at y = 5
+
+
+def flat_env(blocks=(), agent=(2, 2), facing=0, inventory=0):
+    """A 16^3 VoxelMineEnv with a flat stone floor and the given (x, y, z, block) cells."""
+    env = envs.VoxelMineEnv(task="diamond", size=16)
+    env.reset(seed=0)
+    w = env.world
+    w[:] = AIR
+    w[:, 0, :] = BEDROCK
+    w[:, 1:FLOOR + 1, :] = STONE
+    for x, y, z, b in blocks:
+        w[x, y, z] = b
+    env.set_agent(agent[0], FLOOR + 1, agent[1], facing)
+    env.inventory[0] = inventory
+    return env
+
+
+def truth_cube(env, r=12):
+    """The true blocks around the agent (a fully known map for the executor tests)."""
+    return env.grid[env.x - r:env.x + r + 1, env.y - r:env.y + r + 1, env.z - r:env.z + r + 1]
+
+
+def run_macro(env, macro, limit=300):
+    """Drive a PathExecutor on env until it reports done. -> (executor, actions, visited cells)."""
+    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(T=16), envs.SEMANTIC, (LAVA,))
+    ex = rwm.PathExecutor(con, budget=limit)
+    obs, actions, cells = env._obs(), [], [env.agent_pos]
+    for _ in range(limit):
+        con.fuse(truth_cube(env), env.agent_pos)
+        a, done = ex.act(obs, macro)
+        if done:
+            return ex, actions, cells
+        actions.append(a)
+        obs, _, term, _, _ = env.step(a)
+        cells.append(env.agent_pos)
+        assert not term, "died"
+    raise AssertionError("executor never reported done")
+
+
+def bfs_moves(world, start, goal):
+    """Plain-loop BFS over the walk moves of Eq. 6-7 (flat, one-block step up/down with head room)."""
+    W, H, D = world.shape
+    solid = lambda c: not (0 <= c[0] < W and 0 <= c[2] < D) or envs.IS_SOLID[world[c]]
+    air = lambda c: 0 <= c[0] < W and 0 <= c[2] < D and 0 < c[1] < H - 1 and world[c] == AIR
+    walk = lambda c: air(c) and air((c[0], c[1] + 1, c[2])) and solid((c[0], c[1] - 1, c[2]))
+    clear = lambda c: walk(c) and air((c[0], c[1] + 2, c[2]))
+    dist, todo = {start: 0}, collections.deque([start])
+    while todo:
+        p = todo.popleft()
+        for dx, dz in rwm.H4:
+            for dy in (0, 1, -1):
+                q = (p[0] + dx, p[1] + dy, p[2] + dz)
+                ok = {0: walk(p) and walk(q), 1: clear(p) and walk(q), -1: walk(p) and clear(q)}[dy]
+                if ok and q not in dist:
+                    dist[q] = dist[p] + 1
+                    todo.append(q)
+    return dist.get(goal)
+
+
+# -- low-level executor (3.2) ----------------------------------------------------------------------
+def test_executor_walks_a_bfs_shortest_path_to_a_frontier_target():
+    y = FLOOR + 1
+    wall = [(6, yy, z, STONE) for z in range(16) if z != 12 for yy in (y, y + 1)]  # gap at z = 12
+    step = [(8, y, 12, STONE), (8, y, 11, STONE), (8, y, 13, STONE)]              # a one-block step
+    env = flat_env(wall + step, agent=(2, 2))
+    target = (10, y, 3)
+    ref = bfs_moves(env.world, env.agent_pos, target)
+    assert ref is not None and ref > 18  # the detour through the gap is long
+    ex, actions, cells = run_macro(env, rwm.Macro(rwm.FRONTIER, target, 1))
+    assert ex.outcome == "arrived" and env.agent_pos == target
+    assert actions.count(envs.A_FORWARD) == ref            # BFS-shortest number of moves
+    assert len(set(cells)) == ref + 1                      # every move went to a new cell
+
+
+def test_executor_never_steps_into_known_lava():
+    y = FLOOR + 1
+    walls = [(x, yy, z, STONE) for x in range(16) for z in (1, 3) for yy in (y, y + 1)]  # corridor z = 2
+    env = flat_env(walls + [(6, y, 2, LAVA)], agent=(2, 2))
+    ex, actions, cells = run_macro(env, rwm.Macro(rwm.FRONTIER, (10, y, 2), 1))
+    assert ex.outcome == "blocked" and all(c[0] < 6 for c in cells) and not env.died
+    # with a way round, the path goes round the lava cell
+    env = flat_env([(6, y, 2, LAVA)], agent=(2, 2))
+    ex, actions, cells = run_macro(env, rwm.Macro(rwm.FRONTIER, (10, y, 2), 1))
+    assert ex.outcome == "arrived" and (6, y, 2) not in cells and not env.died
+    assert actions.count(envs.A_FORWARD) == bfs_moves(env.world, (2, y, 2), (10, y, 2)) == 10
+
+
+def test_executor_refuses_to_dig_a_block_next_to_known_lava():
+    y = FLOOR + 1
+    env = flat_env([(5, y, 2, STONE), (6, y, 2, LAVA)], agent=(2, 2))
+    ex, actions, _ = run_macro(env, rwm.Macro(rwm.DIGBAND, (5, y, 2), 1))
+    assert ex.outcome == "unsafe" and env.world[5, y, 2] == STONE
+    assert not {envs.A_DIG_F, envs.A_DIG_FH, envs.A_DIG_DOWN, envs.A_DIG_UP} & set(actions)
+
+
+def test_executor_reports_done_on_a_blocked_target():
+    y = FLOOR + 1
+    box = [(x, yy, z, STONE) for x in range(8, 13) for z in range(8, 13) for yy in (y, y + 1, y + 2)
+           if not (x == 10 and z == 10 and yy < y + 2)]  # a sealed room around (10, y, 10)
+    env = flat_env(box, agent=(2, 2))
+    ex, actions, _ = run_macro(env, rwm.Macro(rwm.FRONTIER, (10, y, 10), 1))
+    assert ex.outcome == "blocked" and actions == []
+
+
+@pytest.mark.parametrize("band", [0, 2])
+def test_digband_below_digs_down_and_above_climbs(band):
+    y = FLOOR + 1
+    env = flat_env([(4, y, 2, STONE), (4, y + 1, 2, STONE)], agent=(2, 2), facing=3, inventory=8)
+    target = (4, y, 2) if band == 2 else (3, FLOOR, 2)
+    ex, actions, cells = run_macro(env, rwm.Macro(rwm.DIGBAND, target, band))
+    assert ex.outcome == "dug" and env.world[target] == AIR
+    ys = [c[1] for c in cells]
+    if band == 0:
+        assert min(ys) <= y - 3 and envs.A_DIG_DOWN in actions  # a staircase down
+    else:
+        assert max(ys) >= y + 3 and envs.A_UP in actions        # a staircase up (pillar steps)
+
+
+# -- choosers and agent loop -----------------------------------------------------------------------
+def real_candidates(steps=40):
+    """Graph, candidates and metrics after a short greedy walk on a real VoxelMine world."""
+    recs = []
+    agent = rwm.RWMAgent(rwm.GreedyChooser(), on_choice=recs.append)
+    env = envs.VoxelMineEnv(task="diamond")
+    obs, _ = env.reset(seed=3)
+    agent.reset(env, obs)
+    for _ in range(steps):
+        obs, *_ = env.step(agent.act(obs))
+    return recs
+
+
+def test_uniform_picks_only_and_all_valid_slots_greedy_picks_argmax():
+    rec = real_candidates()[-1]
+    macros, valid = rec["macros"], rec["valid"].copy()
+    valid[np.flatnonzero(valid)[0]] = False  # a taboo slot must never be picked either
+    ch = rwm.UniformChooser(seed=1)
+    ch.reset()
+    picks = collections.Counter(ch.choose(macros, valid, rec["graph"], rec["metrics"]) for _ in range(3000))
+    assert set(picks) == set(np.flatnonzero(valid)) and valid.sum() >= 3
+    assert max(picks.values()) / min(picks.values()) < 1.6
+    g = rwm.GreedyChooser().choose(macros, valid, rec["graph"], rec["metrics"])
+    assert valid[g] and macros.score[g] == macros.score[valid].max()
+
+
+def test_agent_runs_the_evaluate_protocol_and_digs():
+    agent = rwm.RWMAgent(rwm.GreedyChooser())
+    ev = envs.evaluate(agent, "stone", episodes=2, seed=0, max_steps=300)
+    assert ev["SR"] == 1.0  # stone lies under every surface: the dig-band macros find it
+    assert agent.stats["dug"] > 0 and agent.stats["arrived"] + agent.stats["dug"] > agent.stats["fallback"]
+
+
+# -- high-level models ---------------------------------------------------------------------------
+def graph_batch(recs):
+    x = [rwm.graph_obs(r["graph"], r["macros"], r["valid"], r["metrics"]) for r in recs]
+    return {k: torch.as_tensor(np.stack([xi[k] for xi in x])) for k in x[0]}
+
+
+def test_graph_encoder_is_permutation_and_padding_invariant():
+    torch.manual_seed(0)
+    enc = rwm.GraphEncoder(units=16, rounds=2, embed_dim=8)
+    x = graph_batch(real_candidates()[-1:])
+    n = int(x["node_mask"][0].sum())
+    assert n > 5
+    base = enc(x)
+    # permute the real nodes (agent included) and re-index the edges
+    perm = torch.cat([torch.randperm(n), torch.arange(n, x["node_mask"].shape[1])])
+    inv = torch.argsort(perm)
+    y = dict(x)
+    for k in ("node_feat", "node_mask"):
+        y[k] = x[k][:, perm]
+    y["edge_index"] = torch.where(x["edge_mask"][..., None], inv[x["edge_index"]], x["edge_index"])
+    eperm = torch.randperm(x["edge_mask"].shape[1])
+    for k in ("edge_index", "edge_feat", "edge_mask"):
+        y[k] = y[k][:, eperm]
+    assert torch.allclose(enc(y), base, atol=1e-5)
+    # padding: garbage in masked nodes/edges changes nothing, nor does extra padding
+    z = dict(x)
+    z["node_feat"] = torch.where(x["node_mask"][..., None], x["node_feat"], torch.randn_like(x["node_feat"]) * 50)
+    z["edge_feat"] = torch.where(x["edge_mask"][..., None], x["edge_feat"], torch.randn_like(x["edge_feat"]) * 50)
+    assert torch.allclose(enc(z), base, atol=1e-5)
+    w = {k: torch.cat([v, torch.zeros_like(v[:, :7])], 1) for k, v in x.items() if k in rwm.GRAPH_KEYS}
+    assert torch.allclose(enc(w), base, atol=1e-5)
+    # ... while a real node's features do matter
+    z["node_feat"] = x["node_feat"].clone()
+    z["node_feat"][0, 1, 4] += 5.0
+    assert not torch.allclose(enc(z), base, atol=1e-3)
+
+
+def test_actor_gives_zero_probability_to_invalid_slots():
+    torch.manual_seed(0)
+    actor = rwm.SlotActor(feat_dim=12, units=8)
+    feat, attrs = torch.randn(5, 12), torch.randn(5, 48, rwm.A_DIM) * 3
+    valid = torch.rand(5, 48) < 0.3
+    valid[:, 0] = True
+    p = actor.probs(feat, attrs, valid)
+    assert (p[~valid] == 0).all() and torch.allclose(p.sum(-1), torch.ones(5))
+    assert (p[valid] > 0).all()
+    slots = rwm.sample_slot(p.repeat(40, 1))
+    assert valid.repeat(40, 1)[torch.arange(200), slots].all()
+    logp, ent = actor.logp_entropy(feat, attrs, valid, slots[:5])
+    assert torch.isfinite(logp).all() and (ent >= 0).all()
+
+
+def test_high_level_world_model_loss_falls_on_a_fixed_batch():
+    torch.manual_seed(0)
+    recs = real_candidates(steps=150)
+    assert len(recs) >= 8
+    x = graph_batch(recs[:8])
+    T = 8
+    obs = {k: v[None] for k, v in x.items()}  # (1, T, ...)
+    action = torch.zeros(1, T, rwm.A_DIM)
+    action[0, 1:] = dreamer_lite.symlog(torch.stack([x["attrs"][t, r["slot"]] for t, r in enumerate(recs[:T - 1])]))
+    batch = {"obs": obs, "action": action, "reward": torch.tensor([[0, 1, 0, 0, 0, 1, 0, 0.]]),
+             "is_first": torch.tensor([[1.] + [0.] * (T - 1)]), "is_terminal": torch.zeros(1, T)}
+    cfg = rwm.Config(gnn_units=16, embed=16, deter=32, groups=4, classes=4, units=32)
+    hl = rwm.HighLevel(cfg, 48)
+    opt = torch.optim.Adam(hl.wm.parameters(), 1e-3)
+    losses = []
+    for _ in range(100):
+        loss, _, _ = hl.wm.loss(batch, 1.0, (1.0, 0.5, 0.1))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
+
+
+# -- CLI ---------------------------------------------------------------------------------------------
+TINY = ["--max-steps", "60", "--eval-episodes", "1", "--gnn-units", "8", "--embed", "8", "--deter", "16",
+        "--groups", "4", "--classes", "4", "--units", "16", "--batch-size", "2", "--seq-len", "4",
+        "--prefill", "4", "--horizon", "3", "--imag-starts", "4", "--fig-every", "5", "--quiet",
+        "--train-every", "1"]
+
+
+def rows_of(path):
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{k: v for k, v in r.items() if k not in rwm.TIMING_FIELDS} for r in rows]
+
+
+def test_cli_writes_outputs_resumes_and_repeats(tmp_path):
+    out = str(tmp_path)
+    rwm.main(["--steps", "120", "--out", out, "--name", "a", "--gif"] + TINY)
+    run = os.path.join(out, "a")
+    for f in ("config.json", "metrics.csv", "checkpoint.pt", "eval.json", "graph.gif"):
+        assert os.path.exists(os.path.join(run, f)), f
+    assert any(f.startswith("graph_") and f.endswith(".png") for f in os.listdir(run))
+    ev = json.load(open(os.path.join(run, "eval.json")))
+    assert set(ev["table1"]) == set(envs.VOXELMINE_TASKS) and 0 <= ev["table1"]["stone"]["SR"] <= 1
+    first = rows_of(os.path.join(run, "metrics.csv"))
+    assert len(first) == 2 and int(first[-1]["updates"]) > 0 and first[-1]["wm"] != ""
+    rwm.main(["--steps", "180", "--out", out, "--name", "a", "--resume"] + TINY)
+    resumed = rows_of(os.path.join(run, "metrics.csv"))
+    assert resumed[:2] == first and len(resumed) == 3 and int(resumed[2]["env_step"]) == 180
+    rwm.main(["--steps", "180", "--out", out, "--name", "b"] + TINY)
+    assert rows_of(os.path.join(out, "b", "metrics.csv")) == resumed  # same seed, same numbers
+
+
+@pytest.mark.parametrize("bad", [["--chooser", "best"], ["--task", "wood"], ["--steps", "-1"],
+                                 ["--prefill", "2", "--seq-len", "8"]])
+def test_cli_rejects_bad_input_with_an_argparse_error(bad, capsys):
+    with pytest.raises(SystemExit) as e:
+        rwm.parse_config(bad)
+    assert e.value.code == 2 and "error" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_learned_high_level_world_model_improves_on_real_episodes(tmp_path):
+    """A few minutes of training on VoxelMine: the world-model loss of the last episodes is clearly
+    below that of the first updates (learning check, run with -m slow)."""
+    rwm.main(["--steps", "6000", "--max-steps", "1000", "--eval-episodes", "0", "--out", str(tmp_path),
+              "--name", "slow", "--fig-every", "0", "--quiet"])
+    rows = [r for r in rows_of(os.path.join(str(tmp_path), "slow", "metrics.csv")) if r["wm"]]
+    assert len(rows) >= 3 and float(rows[-1]["wm"]) < 0.7 * float(rows[0]["wm"])
