@@ -245,7 +245,7 @@ SWEEP_PRESETS = {  # --quick: both worlds, 2 animate behaviours, all 6 methods, 
 def sweep_configs(sweep_dir, methods, worlds, animates, variants, seeds, steps, **overrides):
     """One Config per method x world x animate x variant x seed, each in <sweep_dir>/<method>/<run>."""
     return [Config(method=m, world=w, animate=an, stochastic=v == "stoch", seed=s, steps=steps, quiet=True,
-                   out=sweep_dir, **overrides)
+                   out=sweep_dir, **{"threads": 1, **overrides})  # one thread per worker: workers fill the cores
             for m in methods for w in worlds for an in animates for v in variants for s in range(seeds)]
 
 

@@ -69,7 +69,7 @@ class Config:
     val_episodes: int = arg(8, "validation trajectories per behaviour")
     val_len: int = arg(40, "steps per validation trajectory")
     device: str = arg("auto", "auto | cpu | cuda", choices=("auto", "cpu", "cuda"))
-    threads: int = arg(1, "torch CPU threads (1: small LSTM updates gain little from 2, and lose a lot on a busy machine)")
+    threads: int = arg(2, "torch CPU threads (2: 237 vs 203 steps/s on an idle 2-core laptop; use 1 when other jobs run)")
     name: str = arg("", "run name (default: <world>_<animate>[_stoch]_s<seed>)")
     out: str = arg("runs/gamma_progress", "parent folder of the run folder")
     resume: bool = arg(False, "continue the run in the run folder from its checkpoint")
