@@ -4,9 +4,12 @@ Read with ../shared/papers/000_e8d981ff6e8a77af.txt: Section 4 (Eq. 3-6), Sectio
 A curious agent at the centre of the Playroom (envs.py) rotates its gaze; a world model of one
 LSTM component per behaviour group I_k learns to predict the agents it sees; a DQN controller is
 rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential moving average of θ_new.
+By default that progress is averaged per group before it is credited (--group-rate, not in the paper;
+the README shows why); --group-rate 0 is Eq. 6 as printed.
 
-Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, minutes on a laptop)
+Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, ~90 s on a laptop)
      python gamma_progress.py --animate reaching --seed 1 --gif
+     python gamma_progress.py --group-rate 0           (the printed per-window reward)
 """
 import argparse
 import csv
