@@ -242,14 +242,19 @@ def room(S=9):
     return g
 
 
-def test_node_attributes_on_hand_made_room():
-    cfg = rwm.GraphConfig(S=9, H_b=1)
+def room_reach():
+    """room(), its masks and the reachable set S_t from the agent's cell (Eq. 6-7, T large)."""
     g = room()
     m = masks_of(g)
     walk = rwm.walkable(m["air"], m["solid"])
     seed = np.zeros_like(walk)
     seed[4, 4, 4] = True
-    S_t = rwm.reachable(seed, walk, m["air"], T=20)
+    return g, m, rwm.reachable(seed, walk, m["air"], T=20)
+
+
+def test_node_attributes_on_hand_made_room():
+    cfg = rwm.GraphConfig(S=9, H_b=1)
+    g, m, S_t = room_reach()
     assert S_t.sum() == 54 and S_t[:6, 4, :].all()  # x <= 5 behind the wall
     fr, dig = rwm.frontier_mask(m["solid"], S_t), rwm.digband_mask(S_t, m["dig"])
     nodes = rwm.graph_nodes(fr, dig, S_t, m["unknown"], g == LAVA, cfg)
@@ -278,12 +283,7 @@ def test_node_attributes_on_hand_made_room():
 
 def test_sectors_split_components_and_keep_area():
     cfg = rwm.GraphConfig(S=9, H_b=4)
-    g = room()
-    m = masks_of(g)
-    walk = rwm.walkable(m["air"], m["solid"])
-    seed = np.zeros_like(walk)
-    seed[4, 4, 4] = True
-    S_t = rwm.reachable(seed, walk, m["air"], T=20)
+    g, m, S_t = room_reach()
     nodes = rwm.graph_nodes(rwm.frontier_mask(m["solid"], S_t), rwm.digband_mask(S_t, m["dig"]),
                             S_t, m["unknown"], g == LAVA, cfg)
     f = nodes["type"] == rwm.FRONTIER
