@@ -246,12 +246,13 @@ class GammaProgress:
         self.theta_new, self.gamma, self.ce_weight, self.gamma_fast = world_model, gamma, ce_weight, gamma_fast
         self.theta_old = frozen_copy(world_model)  # θ_old starts at θ_new
         self.theta_fast = frozen_copy(world_model) if gamma_fast else world_model
-        self.group_rate, self.rho = group_rate, torch.zeros(len(world_model.slot_idx), device=world_model.slot_idx.device)  # ρ_k (K,)
+        self.group_rate = group_rate
+        self.rho = world_model.slot_valid.new_zeros(len(world_model.slot_valid))  # ρ_k (K,), on the model's device
 
     @torch.no_grad()
     def reward(self, x, a):
         old, new = self.theta_old.loss(x, a, self.ce_weight), self.theta_fast.loss(x, a, self.ce_weight)
-        progress = old - new  # (K, B)
+        progress = old - new  # (K, B): -c of Eq. 6 per component
         if not self.group_rate:
             return progress.sum(0)  # Eq. 6: -c, summed over k
         f = self.theta_new.targets(x)[1].amax(-1).mean(-1)  # (K, B) share of output frames showing group k
