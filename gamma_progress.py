@@ -571,14 +571,17 @@ def summarize(cfg, metrics, buf, env):
 
 def gaze_habits(buf):
     """How the controller looks at the animate quadrant 3: mean visit length (consecutive steps in view)
-    and which actions it takes while quadrant 3 is in view (stay, ±96° jumps)."""
+    and which actions it takes while quadrant 3 is in view (stay, ±96° jumps); and held_windows, the
+    number of world-model windows with one quadrant in view throughout (what the validation cases hold)."""
     seen, act = buf.seen[:buf.n + 1], buf.act[:buf.n]
+    w = np.lib.stride_tricks.sliding_window_view(seen[1:], buf.window)  # (n - W + 1, W)
     in3 = np.concatenate([[0], (seen == 3).astype(int), [0]])
     starts, ends = np.flatnonzero(np.diff(in3) == 1), np.flatnonzero(np.diff(in3) == -1)
     a3 = act[seen[:buf.n] == 3]  # actions taken from an observation with quadrant 3 in view
     return {"animate_visit_steps": float(np.mean(ends - starts)) if len(starts) else 0.0,
             "animate_stay_frac": float(np.mean(a3 == 0)) if len(a3) else 0.0,
-            "animate_jump96_frac": float(np.mean(a3 >= 7)) if len(a3) else 0.0}
+            "animate_jump96_frac": float(np.mean(a3 >= 7)) if len(a3) else 0.0,
+            "held_windows": int(((w == w[:, :1]).all(1) & (w[:, 0] >= 0)).sum())}
 
 
 def attention_differential(seen, window=500):

@@ -281,6 +281,11 @@ def test_gaze_habits():
     assert h["animate_visit_steps"] == pytest.approx(2.0)
     # actions taken from obs with quadrant 3 in view: obs 0, 1, 2, 5, 7 -> actions 0, 0, 7, 1, 7
     assert h["animate_stay_frac"] == pytest.approx(2 / 5) and h["animate_jump96_frac"] == pytest.approx(2 / 5)
+    assert h["held_windows"] == 0  # no 6 consecutive steps on one quadrant
+    buf = gp.Replay(8, envs.OBS_DIM, 3)
+    for seen in (3, 3, 3, 3, -1, -1, -1, 2):
+        buf.add(np.zeros(envs.OBS_DIM), 0, seen)
+    assert gp.gaze_habits(buf)["held_windows"] == 2  # (3, 3, 3) twice; nothing in view does not count
 
 
 def test_a_checkpoint_written_by_the_script_resumes_from_the_library(tmp_path):
