@@ -61,6 +61,7 @@ class Config:
     beta_dyn: float = 0.5  # RWM Eq. 2: weight of the dynamics loss
     beta_rep: float = 0.1  # RWM Eq. 2: weight of the representation loss
     horizon: int = 15  # imagination horizon H
+    imag_starts: int = 0  # posterior states of each batch that imagination starts from (0: all B * T, as DreamerV3)
     gamma: float = 0.997  # discount γ (DreamerV3: 1 - 1/333)
     lam: float = 0.95  # λ of the λ-returns
     entropy: float = 3e-4  # actor entropy scale η
@@ -73,6 +74,11 @@ class Config:
     wm_clip: float = 1000.0  # world-model gradient-norm clip
     ac_clip: float = 100.0  # actor and critic gradient-norm clip
     log_every: int = 1_000  # env steps between metrics.csv rows
+    eval_every: int = 5_000  # env steps between greedy evaluations (eval_return column; 0: none)
+    eval_episodes: int = 5  # episodes per greedy evaluation, on env seeds not used in training
+    target_return: float = 0.0  # stop once return_avg20 (last 20 training episodes) reaches this (0: never)
+    ladder_episodes: int = 0  # VoxelMine: after training, RWM Table 1 (SR/SL/SVR per task) over this many episodes
+    ladder_seed: int = 0  # first env seed of the Table 1 episodes (seeds ladder_seed .. + ladder_episodes - 1)
     ckpt_every: int = 10_000  # env steps between checkpoints (one is always written at the end)
     open_loop_context: int = 5  # observed steps before the open-loop prediction plot imagines
     resume: bool = False  # continue the run in runs/dreamer_lite/<name>/ from its checkpoint
@@ -705,19 +711,26 @@ class Agent:
 
     @torch.no_grad()
     def act(self, state: dict, obs: dict, prev_action: torch.Tensor, is_first: torch.Tensor,
-            random: bool = False) -> tuple:
-        """One acting step for N envs: posterior update with x_t, then a_t ~ π. -> (state, (N, A) one-hot)."""
+            random: bool = False, greedy: bool = False) -> tuple:
+        """One acting step for N envs: posterior update with x_t, then a_t ~ π (greedy: the mode of π).
+        -> (state, (N, A) one-hot)."""
         state = self.wm.rssm.obs_step(state, prev_action, self.wm.encoder(obs), is_first)
         if random:  # prefill: uniform random actions (drawn from torch's generator, so seeded)
             idx = torch.randint(self.num_actions, (prev_action.shape[0],), device=self.device)
             return state, F.one_hot(idx, self.num_actions).float()
-        return state, self.actor.sample(self.wm.rssm.feat(state))
+        feat = self.wm.rssm.feat(state)
+        if greedy:
+            return state, F.one_hot(self.actor.probs(feat).argmax(-1), self.num_actions).float()
+        return state, self.actor.sample(feat)
 
     def update(self, batch: dict) -> dict:
         """One world-model update, then one actor-critic update in imagination from every posterior
         state of the batch (DreamerV3 trains both on each replay batch). -> {loss name: float}."""
         stats, states = self.update_world_model(batch)
         start = {k: v.reshape(-1, v.shape[-1]) for k, v in states.items()}  # (B * T, ...) start states
+        if self.cfg.imag_starts:  # our CPU saving: a random subset of the starts (DreamerV3 uses all)
+            keep = torch.randperm(len(start["h"]), device=self.device)[:self.cfg.imag_starts]
+            start = {k: v[keep] for k, v in start.items()}
         return {**stats, **self.update_actor_critic(start)}
 
     def update_world_model(self, batch: dict) -> tuple:
@@ -776,9 +789,9 @@ def save_checkpoint(path: str, obj: dict) -> None:
 
 # metrics.csv, one row per log step: episode_return/length are means over the episodes that ended in the
 # window (the previous value is repeated if none did); return_avg20 is the mean of the last 20 episodes
-# (the key metric); losses are means over the window's updates;
+# (the key metric); eval_return is the mean return of greedy episodes (blank between evaluations); losses are means over the window's updates;
 # sps/ups are env steps and updates per second over the window; wall is seconds since the run began.
-METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "episode_length", "wm", "dec",
+METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "eval_return", "episode_length", "wm", "dec",
                  "rew", "con", "dyn", "rep", "actor", "critic", "entropy", "ret", "ret_scale", "sps", "ups", "wall"]
 TIMING_FIELDS = ("sps", "ups", "wall")  # the only columns that differ between two runs of one seed
 
@@ -792,8 +805,10 @@ def validate(cfg: Config) -> None:
     if cfg.prefill < cfg.seq_len * cfg.num_envs:
         raise ValueError(f"prefill ({cfg.prefill}) must cover one sequence per env (seq_len * num_envs = "
                          f"{cfg.seq_len * cfg.num_envs}) so that the first update has data")
-    if cfg.train_ratio < 0 or cfg.layers < 1:
-        raise ValueError("train_ratio must be >= 0 and layers >= 1")
+    if cfg.ladder_episodes and not cfg.env.startswith("VoxelMine"):
+        raise ValueError(f"ladder_episodes (RWM Table 1) needs a VoxelMine env, got {cfg.env}")
+    if cfg.train_ratio < 0 or cfg.layers < 1 or cfg.ladder_episodes < 0 or cfg.imag_starts < 0 or cfg.eval_every < 0 or cfg.eval_episodes < 1:
+        raise ValueError("train_ratio, imag_starts and eval_every must be >= 0, layers and eval_episodes >= 1")
 
 
 def train(cfg: Config) -> dict:
@@ -874,6 +889,8 @@ def train(cfg: Config) -> dict:
                     window["losses"].append(agent.update(batch))
                     updates, credit, window["updates"] = updates + 1, credit - 1.0, window["updates"] + 1
 
+            if cfg.eval_every and step // cfg.eval_every > (step - E) // cfg.eval_every:
+                window["eval_return"] = evaluate(agent, cfg, cfg.eval_episodes)
             if step - last_log >= cfg.log_every or step >= cfg.steps:
                 last_return = log_row(csv_path, window, step, updates, episodes, t_start, last_return, recent)
                 last_log = step
@@ -885,6 +902,9 @@ def train(cfg: Config) -> dict:
             if step - last_ckpt >= cfg.ckpt_every:
                 checkpoint()
                 last_ckpt = step
+            if cfg.target_return and len(recent) == 20 and np.mean(recent) >= cfg.target_return:
+                log_row(csv_path, window, step, updates, episodes, t_start, last_return, recent)
+                break
     except FloatingPointError as e:  # keep the last good checkpoint, name the step
         raise FloatingPointError(f"NaN/inf at env step {step}, update {updates}: {e}; "
                                  f"last good checkpoint kept at {ckpt_path}") from None
@@ -897,8 +917,12 @@ def train(cfg: Config) -> dict:
     if cfg.plots:
         plot_returns(csv_path, os.path.join(run_dir, "returns.png"), cfg.env)
         plot_open_loop(agent, cfg, os.path.join(run_dir, "open_loop.png"))
-    return {"run_dir": run_dir, "env_steps": step, "updates": updates, "episodes": episodes,
-            "last_return": last_return, "wall_s": wall}
+    summary = {"run_dir": run_dir, "env_steps": step, "updates": updates, "episodes": episodes,
+               "last_return": last_return, "return_avg20": float(np.mean(recent)) if recent else float("nan"),
+               "wall_s": wall}
+    if cfg.ladder_episodes:
+        summary["table1"] = ladder_table(agent, cfg, os.path.join(run_dir, "eval.json"))
+    return summary
 
 
 def load_checkpoint(path: str, agent: Agent, replay: Replay, rng: np.random.Generator) -> tuple:
@@ -932,20 +956,20 @@ def log_row(path: str, window: dict, step: int, updates: int, episodes: int, t_s
     losses = {k: float(np.mean([l[k] for l in window["losses"]])) for k in window["losses"][0]} \
         if window["losses"] else {}
     row = {"env_step": step, "updates": updates, "episodes": episodes, "episode_return": ret,
-           "return_avg20": float(np.mean(recent)) if recent else float("nan"),
+           "return_avg20": float(np.mean(recent)) if recent else float("nan"), "eval_return": window.get("eval_return"),
            "episode_length": float(np.mean(window["lengths"])) if window["lengths"] else float("nan"),
            **losses, "sps": window["steps"] / dt, "ups": window["updates"] / dt, "wall": now - t_start}
     with open(path, "a", newline="") as f:
         csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row.get(k), float) else row.get(k, "")
                                 for k in METRIC_FIELDS])
-    window.update(returns=[], lengths=[], losses=[], updates=0, steps=0, t=now)
+    window.update(returns=[], lengths=[], losses=[], updates=0, steps=0, t=now, eval_return=None)
     return ret
 
 
 # -- evaluation and plots --------------------------------------------------------------------------
 @torch.no_grad()
-def collect_episode(agent: Agent, cfg: Config, seed: int, max_len: int) -> dict:
-    """A held-out sequence (fresh env, seed not used in training) with the current policy.
+def collect_episode(agent: Agent, cfg: Config, seed: int, max_len: int, greedy: bool = False) -> dict:
+    """A held-out sequence (fresh env, seed not used in training) with the current policy (greedy: its mode).
 
     -> replay-layout rows {'obs/<key>': (L, ...), 'action': (L, A), ...} as numpy arrays."""
     env = gym.vector.SyncVectorEnv([lambda: make_env(cfg.env, cfg.task)])
@@ -956,7 +980,7 @@ def collect_episode(agent: Agent, cfg: Config, seed: int, max_len: int) -> dict:
     for _ in range(max_len):
         rows.append(row)
         t = to_torch(row, agent.obs_space, agent.device)
-        state, action = agent.act(state, t["obs"], t["action"], t["is_first"])
+        state, action = agent.act(state, t["obs"], t["action"], t["is_first"], greedy=greedy)
         a_idx = action.argmax(-1).cpu().numpy()
         obs, reward, term, trunc, _ = env.step(a_idx)
         row = make_row(obs, a_idx, reward, no, term, A)
@@ -964,6 +988,57 @@ def collect_episode(agent: Agent, cfg: Config, seed: int, max_len: int) -> dict:
             break
     env.close()
     return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+
+
+class Policy:
+    """A trained agent behind envs.evaluate's policy protocol (reset(env, obs), act(obs)) for one env:
+    keeps the RSSM state and the previous action; a ~ π (greedy: the mode of π)."""
+
+    def __init__(self, agent: Agent, greedy: bool = False):
+        self.agent, self.greedy = agent, greedy
+        self.reset()
+
+    def reset(self, env=None, obs=None) -> None:
+        self.state, self.prev, self.first = self.agent.wm.rssm.initial(1, self.agent.device), 0, True
+
+    def act(self, obs) -> int:
+        batched = {k: np.asarray(v)[None] for k, v in obs.items()} if isinstance(obs, dict) else np.asarray(obs)[None]
+        row = make_row(batched, np.array([self.prev]), np.zeros(1), np.array([self.first]), np.zeros(1, bool),
+                       self.agent.num_actions)
+        t = to_torch(row, self.agent.obs_space, self.agent.device)
+        self.state, action = self.agent.act(self.state, t["obs"], t["action"], t["is_first"], greedy=self.greedy)
+        self.prev, self.first = int(action[0].argmax()), False
+        return self.prev
+
+
+def ladder_table(agent: Agent, cfg: Config, path: str) -> dict:
+    """RWM paper Table 1 for a VoxelMine agent: SR / SL / SVR per task from one set of episodes
+    (envs.evaluate_ladder's protocol: task diamond, episodes go on past each success), sampled actions as
+    in training, seeds ladder_seed ... Writes path (JSON) and returns {task: {SR, SL, SVR, episodes}}."""
+    import envs
+    t = time.time()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.ladder_seed)
+        ev = envs.evaluate(Policy(agent), "diamond", cfg.ladder_episodes, cfg.ladder_seed, end_on_success=False)
+    table = envs.ladder_metrics(ev["per_episode"])
+    deaths = {}
+    for e in ev["per_episode"]:
+        if e["died"]:
+            deaths[e["death_cause"]] = deaths.get(e["death_cause"], 0) + 1
+    with open(path, "w") as f:
+        json.dump({"agent": "dreamer_lite", "episodes": cfg.ladder_episodes,
+                   "seeds": [cfg.ladder_seed, cfg.ladder_seed + cfg.ladder_episodes - 1], "wall_s": time.time() - t,
+                   "table1": table, "death_causes": deaths, "mean_return": ev["mean_return"]}, f, indent=1)
+    return table
+
+
+def evaluate(agent: Agent, cfg: Config, episodes: int, max_len: int = 100_000) -> float:
+    """Mean return of `episodes` greedy episodes on env seeds 2**20 + 100 * seed + i (never trained on).
+    Runs on a fork of torch's RNG, so evaluating does not change the training run."""
+    with torch.random.fork_rng(devices=[]):
+        returns = [collect_episode(agent, cfg, 2 ** 20 + 100 * cfg.seed + i, max_len, greedy=True)["reward"].sum()
+                   for i in range(episodes)]
+    return float(np.mean(returns))
 
 
 @torch.no_grad()

@@ -303,6 +303,56 @@ def test_same_seed_same_metrics(tmp_path, monkeypatch):
     assert strip(a) != strip(c)  # and the seed matters
 
 
+def test_greedy_evaluation_logged_and_leaves_training_unchanged(tmp_path, monkeypatch):
+    """eval_return appears on evaluation rows only, is reproducible, and evaluating (on a fork of the
+    RNG, on env seeds of its own) does not change any training column."""
+    monkeypatch.chdir(tmp_path)
+    runs = [dl.train(tiny(steps=150, seed=3, name=n, plots=False, eval_every=e, eval_episodes=2))
+            for n, e in (("e", 100), ("e2", 100), ("none", 0))]
+    a, b, c = (read_metrics(r["run_dir"]) for r in runs)
+    assert [r["eval_return"] != "" for r in a] == [False, True, False]  # rows at 50, 100, 150
+    assert float(a[1]["eval_return"]) >= 8 and a[1]["eval_return"] == b[1]["eval_return"]
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in (*dl.TIMING_FIELDS, "eval_return")} for r in rows]
+    assert strip(a) == strip(c)
+
+
+def test_imagination_from_a_subset_of_starts():
+    env = dl.make_env("CartPole-v1")
+    cfg = tiny(imag_starts=5)
+    agent = dl.Agent(env.observation_space, 2, cfg, torch.device("cpu"))
+    seen = []
+    agent.update_actor_critic = lambda start: seen.append(start["h"].shape) or {}
+    rows = [dl.make_row(np.zeros((1, 4), np.float32), np.zeros(1, int), np.ones(1), np.array([t == 0]),
+                        np.zeros(1, bool), 2) for t in range(cfg.seq_len)]
+    replay = dl.Replay(64, 1, np.random.default_rng(0))
+    for r in rows:
+        replay.add(r)
+    agent.update(dl.to_torch(replay.sample(cfg.batch_size, cfg.seq_len), env.observation_space, "cpu"))
+    assert seen == [torch.Size([5, cfg.deter])]  # 5 of the B * T = 32 posterior states
+
+
+def test_target_return_stops_the_run_early(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = dl.train(tiny(steps=5_000, target_return=8.0, train_ratio=4, name="target", plots=False))  # random CartPole: ~22
+    assert out["env_steps"] < 1_000 and out["return_avg20"] >= 8.0
+    assert int(read_metrics(out["run_dir"])[-1]["env_step"]) == out["env_steps"]  # the last row is logged
+
+
+def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch):
+    """ladder_table drives the agent through envs.evaluate (reset/act on single observations) and
+    writes RWM Table 1: per task SR, SL, SVR over the episodes, reproducibly."""
+    monkeypatch.chdir(tmp_path)
+    cfg = tiny(env="VoxelMine-v0", task="diamond", steps=100, ladder_episodes=1, ladder_seed=5, name="vm", plots=False)
+    out = dl.train(cfg)
+    table = out["table1"]
+    assert set(table) == {"stone", "iron", "gold", "diamond"}
+    assert all(t["episodes"] == 1 and 0 <= t["SR"] <= 1 and 0 <= t["SVR"] <= 1 for t in table.values())
+    saved = dl.json.load(open(os.path.join(out["run_dir"], "eval.json")))
+    assert saved["seeds"] == [5, 5] and saved["table1"]["stone"]["SR"] == table["stone"]["SR"]
+    with pytest.raises(ValueError, match="needs a VoxelMine env"):
+        dl.validate(tiny(ladder_episodes=3))
+
+
 def test_continuous_actions_rejected(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ValueError, match="Discrete actions only"):
@@ -314,6 +364,8 @@ def test_continuous_actions_rejected(tmp_path, monkeypatch):
 def test_bad_config_rejected():
     with pytest.raises(ValueError, match="prefill"):
         dl.validate(tiny(prefill=4, seq_len=8))
+    with pytest.raises(ValueError, match="imag_starts"):
+        dl.validate(tiny(imag_starts=-1))
     with pytest.raises(ValueError, match="device"):
         dl.pick_device("tpu")
 
