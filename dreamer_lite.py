@@ -44,7 +44,7 @@ class Config:
     steps: int = 50_000  # env steps in total (summed over the parallel envs)
     num_envs: int = 1  # parallel envs through gymnasium's vector API
     prefill: int = 1_000  # env steps with uniform random actions before training starts
-    train_ratio: float = 128.0  # replayed steps per env step: updates per env step = ratio / (B * T)
+    train_ratio: float = 256.0  # replayed steps per env step: updates per env step = ratio / (B * T)
     batch_size: int = 16  # B: sequences per world-model update
     seq_len: int = 32  # T: length of each replayed sequence (DreamerV3: 64)
     replay_size: int = 1_000_000  # replay capacity in env steps (per env: replay_size // num_envs)
@@ -61,7 +61,8 @@ class Config:
     beta_dyn: float = 0.5  # RWM Eq. 2: weight of the dynamics loss
     beta_rep: float = 0.1  # RWM Eq. 2: weight of the representation loss
     horizon: int = 15  # imagination horizon H
-    imag_starts: int = 0  # posterior states of each batch that imagination starts from (0: all B * T, as DreamerV3)
+    imag_cont: str = "mode"  # imagined continue flags: mode (DreamerV3, 0/1) or prob (the Bernoulli mean, DreamerV2)
+    imag_starts: int = 128  # posterior states of each batch that imagination starts from (0: all B * T, as DreamerV3)
     gamma: float = 0.997  # discount γ (DreamerV3: 1 - 1/333)
     lam: float = 0.95  # λ of the λ-returns
     entropy: float = 3e-4  # actor entropy scale η
@@ -497,13 +498,15 @@ class WorldModel(nn.Module):
         return loss, {k: v.item() for k, v in parts.items()}, {k: v.detach() for k, v in states.items()}
 
     @torch.no_grad()
-    def imagine(self, start: dict, policy: Callable, horizon: int) -> tuple:
+    def imagine(self, start: dict, policy: Callable, horizon: int, cont_mode: bool = True) -> tuple:
         """Imagined trajectories from start states ({'h': (N, deter), 'z': (N, stoch)}, e.g. every
         posterior state of a batch) -> feat (H + 1, N, F), action (H, N, A), reward (H, N) r_1..r_H,
-        cont (H, N) c_1..c_H as 0/1 (DreamerV3 uses the mode of the continue head)."""
+        cont (H, N) c_1..c_H: the continue head's mode, 0/1 (DreamerV3), or with cont_mode=False its
+        probability (DreamerV2), which keeps a signal from states that end with probability < 0.5."""
         feat, action = self.rssm.imagine(start, policy, horizon)
         reward = self.twohot.mean(self.reward(feat[1:]))
-        cont = (self.cont(feat[1:])[..., 0] > 0).float()
+        logit = self.cont(feat[1:])[..., 0]
+        cont = (logit > 0).float() if cont_mode else torch.sigmoid(logit)
         return feat, action, reward, cont
 
 
@@ -748,7 +751,8 @@ class Agent:
         """Imagine H steps from `start` with the actor, then one actor and one critic step and the slow
         critic's EMA. The actor only needs sample(feat) and logp_entropy(feat, action). -> {name: float}."""
         cfg = self.cfg
-        feat, action, reward, cont = self.wm.imagine(start, self.actor.sample, cfg.horizon)  # (H+1, N, F), ...
+        feat, action, reward, cont = self.wm.imagine(start, self.actor.sample, cfg.horizon,
+                                                     cfg.imag_cont == "mode")  # (H+1, N, F), ...
         logp, entropy = self.actor.logp_entropy(feat[:-1], action)  # (H, N) with actor gradients
         actor_loss, critic_loss, stats = actor_critic_losses(
             feat, logp, entropy, reward, cont, self.critic, self.slow_critic, self.retnorm,
@@ -805,10 +809,13 @@ def validate(cfg: Config) -> None:
     if cfg.prefill < cfg.seq_len * cfg.num_envs:
         raise ValueError(f"prefill ({cfg.prefill}) must cover one sequence per env (seq_len * num_envs = "
                          f"{cfg.seq_len * cfg.num_envs}) so that the first update has data")
+    if cfg.imag_cont not in ("mode", "prob"):
+        raise ValueError(f"imag_cont must be mode or prob, got {cfg.imag_cont!r}")
     if cfg.ladder_episodes and not cfg.env.startswith("VoxelMine"):
         raise ValueError(f"ladder_episodes (RWM Table 1) needs a VoxelMine env, got {cfg.env}")
-    if cfg.train_ratio < 0 or cfg.layers < 1 or cfg.ladder_episodes < 0 or cfg.imag_starts < 0 or cfg.eval_every < 0 or cfg.eval_episodes < 1:
-        raise ValueError("train_ratio, imag_starts and eval_every must be >= 0, layers and eval_episodes >= 1")
+    if min(cfg.train_ratio, cfg.imag_starts, cfg.eval_every, cfg.ladder_episodes) < 0 or min(cfg.layers, cfg.eval_episodes) < 1:
+        raise ValueError("train_ratio, imag_starts, eval_every and ladder_episodes must be >= 0, "
+                         "layers and eval_episodes >= 1")
 
 
 def train(cfg: Config) -> dict:

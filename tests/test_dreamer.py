@@ -331,6 +331,22 @@ def test_imagination_from_a_subset_of_starts():
     assert seen == [torch.Size([5, cfg.deter])]  # 5 of the B * T = 32 posterior states
 
 
+def test_imagined_continue_flags_mode_or_probability():
+    env = dl.make_env("CartPole-v1")
+    agent = dl.Agent(env.observation_space, 2, tiny(), torch.device("cpu"))
+    torch.nn.init.constant_(agent.wm.cont[-1].bias, -0.5)  # p(continue) = sigmoid(-0.5 + ...) around 0.4
+    start = agent.wm.rssm.initial(6)
+    torch.manual_seed(0)
+    _, _, _, mode = agent.wm.imagine(start, agent.actor.sample, 4)
+    torch.manual_seed(0)
+    _, _, _, prob = agent.wm.imagine(start, agent.actor.sample, 4, cont_mode=False)
+    assert mode.shape == prob.shape == (4, 6)
+    assert set(mode.unique().tolist()) <= {0.0, 1.0} and ((prob > 0) & (prob < 1)).all()
+    assert torch.equal(mode, (prob > 0.5).float())  # the mode is the thresholded probability
+    with pytest.raises(ValueError, match="imag_cont"):
+        dl.validate(tiny(imag_cont="mean"))
+
+
 def test_target_return_stops_the_run_early(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = dl.train(tiny(steps=5_000, target_return=8.0, train_ratio=4, name="target", plots=False))  # random CartPole: ~22
@@ -391,7 +407,7 @@ def test_cli_parses_every_config_field():
 @pytest.mark.slow
 def test_slow_cartpole_learns_within_10k_steps(tmp_path, monkeypatch):
     """The default agent beats a random policy (mean return ~22) by far within 10k env steps
-    (seed 0 logged a window mean of 125 at 5.5k steps; ~15 minutes on a shared 2-core CPU)."""
+    (seed 0 logged a window mean of 380 at 5k steps; ~8 minutes on a shared 2-core CPU)."""
     monkeypatch.chdir(tmp_path)
     dl.train(dl.Config(env="CartPole-v1", steps=10_000, seed=0, threads=1, quiet=True, plots=False, name="s0"))
     rows = read_metrics(os.path.join("runs", "dreamer_lite", "s0"))
