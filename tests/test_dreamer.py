@@ -4,6 +4,7 @@ run outputs (files, resume, determinism, clear errors)."""
 import csv
 import dataclasses
 import os
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -427,6 +428,33 @@ def test_bench_throughput(tmp_path, monkeypatch):
     print(f"\ndreamer_lite CartPole-v1, 1 thread, train_ratio {cfg.train_ratio}, B {cfg.batch_size} x T {cfg.seq_len}:"
           f" {sps:.1f} env steps/s, {ups:.2f} updates/s ({1000 / ups:.0f} ms per update incl. acting)")
     assert abs(ups / sps - cfg.train_ratio / (cfg.batch_size * cfg.seq_len)) < 0.05  # the train ratio is kept
+
+
+@pytest.mark.bench
+def test_bench_update_cost_all_starts_against_128():
+    """ms per update (world model + actor-critic) at the CartPole defaults with imagination from all
+    B * T = 512 posterior states (DreamerV3) and from 128 of them (our default), back to back."""
+    env = dl.make_env("CartPole-v1")
+    replay, rng = dl.Replay(1_000, 1, np.random.default_rng(0)), np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    for t in range(600):
+        a = int(rng.integers(2))
+        obs, r, term, trunc, _ = env.step(a)
+        replay.add(dl.make_row(obs[None], np.array([a]), np.array([r]), np.array([t == 0]), np.array([term]), 2))
+        if term or trunc:
+            obs, _ = env.reset()
+    ms = {}
+    for starts in (0, 128):
+        agent = dl.Agent(env.observation_space, 2, dl.Config(imag_starts=starts), torch.device("cpu"))
+        batch = lambda: dl.to_torch(replay.sample(16, 32), env.observation_space, "cpu")
+        for _ in range(3):
+            agent.update(batch())
+        t0 = time.perf_counter()
+        for _ in range(15):
+            agent.update(batch())
+        ms[starts] = (time.perf_counter() - t0) / 15 * 1000
+    print(f"\nms per update, one thread: all 512 starts {ms[0]:.0f}, 128 starts {ms[128]:.0f}")
+    assert ms[128] < ms[0]
 
 
 @pytest.mark.bench
