@@ -68,6 +68,7 @@ class Config:
     entropy: float = 3e-4  # actor entropy scale η
     slow_critic_rate: float = 0.02  # EMA rate of the slow critic target
     slow_critic_reg: float = 1.0  # weight of the critic regulariser towards the slow critic
+    repval: float = 0.0  # weight of a critic loss on λ-returns of the replayed sequences (later DreamerV3 code: 0.3)
     retnorm_decay: float = 0.99  # EMA decay of the return percentiles (5th, 95th)
     wm_lr: float = 1e-4  # world-model Adam learning rate
     actor_lr: float = 3e-5  # actor Adam learning rate
@@ -613,6 +614,21 @@ def actor_critic_losses(feat: torch.Tensor, logp: torch.Tensor, entropy: torch.T
     return actor_loss, critic_loss, stats
 
 
+def replay_lambda_returns(reward: torch.Tensor, is_terminal: torch.Tensor, is_first: torch.Tensor,
+                          value: torch.Tensor, gamma: float, lam: float) -> tuple:
+    """λ-returns along replayed sequences, all (B, T): row t holds r_t, terminal_t, first_t and v(s_t).
+
+    R_t = r_{t+1} + γ (1 - terminal_{t+1}) ((1 - λ) v_{t+1} + λ R_{t+1}) for t < T - 1, bootstrapped with
+    R_{T-1} = v_{T-1}; where an episode starts at t + 1 the recursion is cut (R_t := v_t, masked out).
+    -> (returns (B, T - 1), mask (B, T - 1) of the steps with a real target)."""
+    out, ret = [], value[:, -1]
+    for t in reversed(range(reward.shape[1] - 1)):
+        nxt = reward[:, t + 1] + gamma * (1 - is_terminal[:, t + 1]) * ((1 - lam) * value[:, t + 1] + lam * ret)
+        ret = torch.where(is_first[:, t + 1] > 0, value[:, t], nxt)
+        out.append(ret)
+    return torch.stack(out[::-1], 1), 1 - is_first[:, 1:]
+
+
 @torch.no_grad()
 def ema_update(slow: nn.Module, fast: nn.Module, rate: float) -> None:
     """slow <- (1 - rate) slow + rate fast (DreamerV3 slow critic, rate 0.02 every update)."""
@@ -734,7 +750,7 @@ class Agent:
         if self.cfg.imag_starts:  # our CPU saving: a random subset of the starts (DreamerV3 uses all)
             keep = torch.randperm(len(start["h"]), device=self.device)[:self.cfg.imag_starts]
             start = {k: v[keep] for k, v in start.items()}
-        return {**stats, **self.update_actor_critic(start)}
+        return {**stats, **self.update_actor_critic(start, (states, batch) if self.cfg.repval else None)}
 
     def update_world_model(self, batch: dict) -> tuple:
         """One gradient step on RWM Eq. 2. -> ({name: float}, detached posterior states (B, T, ...))."""
@@ -747,9 +763,10 @@ class Agent:
         self.opt_wm.step()
         return stats, states
 
-    def update_actor_critic(self, start: dict) -> dict:
+    def update_actor_critic(self, start: dict, replay: tuple = None) -> dict:
         """Imagine H steps from `start` with the actor, then one actor and one critic step and the slow
-        critic's EMA. The actor only needs sample(feat) and logp_entropy(feat, action). -> {name: float}."""
+        critic's EMA. The actor only needs sample(feat) and logp_entropy(feat, action). replay: optional
+        (posterior states (B, T, ...), batch) for the replayed-return critic loss (cfg.repval). -> {name: float}."""
         cfg = self.cfg
         feat, action, reward, cont = self.wm.imagine(start, self.actor.sample, cfg.horizon,
                                                      cfg.imag_cont == "mode")  # (H+1, N, F), ...
@@ -757,6 +774,15 @@ class Agent:
         actor_loss, critic_loss, stats = actor_critic_losses(
             feat, logp, entropy, reward, cont, self.critic, self.slow_critic, self.retnorm,
             cfg.gamma, cfg.lam, cfg.entropy, cfg.slow_critic_reg)
+        if replay is not None:  # not in the DreamerV3 paper; its later code trains the critic on replay too
+            states, batch = replay
+            logits = self.critic(self.wm.rssm.feat(states))  # (B, T, K)
+            with torch.no_grad():
+                ret, mask = replay_lambda_returns(batch["reward"], batch["is_terminal"], batch["is_first"],
+                                                  self.critic.twohot.mean(logits), cfg.gamma, cfg.lam)
+            repval = (mask * self.critic.twohot.loss(logits[:, :-1], ret)).sum() / mask.sum().clamp(min=1)
+            critic_loss = critic_loss + cfg.repval * repval
+            stats["repval"] = repval.item()
         check_finite(actor_loss, "actor")
         check_finite(critic_loss, "critic")
         for opt, net, loss in ((self.opt_actor, self.actor, actor_loss), (self.opt_critic, self.critic, critic_loss)):

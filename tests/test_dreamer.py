@@ -111,6 +111,37 @@ def test_lambda_returns_hand_computed():
     assert torch.allclose(ret[:, 0], torch.tensor([4.0915, 5.87, 6.6]))
 
 
+def test_replay_lambda_returns_hand_computed_and_cut_at_episode_starts():
+    gamma, lam = 0.5, 1.0
+    reward, value, zeros = torch.tensor([[0.0, 1.0, 2.0]]), torch.tensor([[10.0, 20.0, 30.0]]), torch.zeros(1, 3)
+    ret, mask = dl.replay_lambda_returns(reward, zeros, zeros, value, gamma, lam)
+    assert torch.allclose(ret, torch.tensor([[1 + 0.5 * (2 + 0.5 * 30), 2 + 0.5 * 30]])) and mask.all()
+    first = torch.tensor([[0.0, 0.0, 1.0]])  # a new episode at t = 2: R_1 := v_1, masked; R_0 bootstraps on it
+    ret, mask = dl.replay_lambda_returns(reward, zeros, first, value, gamma, lam)
+    assert torch.allclose(ret, torch.tensor([[1 + 0.5 * 20, 20.0]])) and mask.tolist() == [[1.0, 0.0]]
+    term = torch.tensor([[0.0, 1.0, 0.0]])  # s_1 terminal: R_0 = r_1 only
+    ret, _ = dl.replay_lambda_returns(reward, term, first, value, gamma, lam)
+    assert ret[0, 0] == 1.0
+
+
+def test_replay_value_loss_is_logged_and_changes_the_critic_step():
+    env = dl.make_env("CartPole-v1")
+    replay = dl.Replay(64, 1, np.random.default_rng(0))
+    for t in range(20):
+        replay.add(dl.make_row(np.zeros((1, 4), np.float32), np.zeros(1, int), np.ones(1), np.array([t == 0]),
+                               np.zeros(1, bool), 2))
+    batch = dl.to_torch(replay.sample(4, 8), env.observation_space, "cpu")
+    critics, stats = [], []
+    for repval in (0.0, 0.3):  # same seed, same batch: only the replay-return term differs
+        torch.manual_seed(0)
+        agent = dl.Agent(env.observation_space, 2, tiny(repval=repval), torch.device("cpu"))
+        stats.append(agent.update(batch))
+        critics.append([p.detach().clone() for p in agent.critic.parameters()])
+    assert "repval" not in stats[0] and stats[1]["repval"] > 0
+    assert stats[0]["actor"] == stats[1]["actor"]  # the actor's step is untouched
+    assert any(not torch.equal(a, b) for a, b in zip(*critics))
+
+
 def test_actor_critic_losses_push_towards_better_action():
     """A bandit in 'imagination': action 1 gets reward 1, action 0 gets 0; the REINFORCE update must
     raise π(1) and the critic must move towards the return."""
