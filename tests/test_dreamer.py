@@ -353,7 +353,7 @@ def test_imagination_from_a_subset_of_starts():
     cfg = tiny(imag_starts=5)
     agent = dl.Agent(env.observation_space, 2, cfg, torch.device("cpu"))
     seen = []
-    agent.update_actor_critic = lambda start: seen.append(start["h"].shape) or {}
+    agent.update_actor_critic = lambda start, replay=None: seen.append(start["h"].shape) or {}
     rows = [dl.make_row(np.zeros((1, 4), np.float32), np.zeros(1, int), np.ones(1), np.array([t == 0]),
                         np.zeros(1, bool), 2) for t in range(cfg.seq_len)]
     replay = dl.Replay(64, 1, np.random.default_rng(0))
