@@ -13,6 +13,7 @@ Run:  python dreamer_lite.py --env CartPole-v1
       python dreamer_lite.py --env VoxelMine-v0 --task stone
 """
 import argparse
+import collections
 import copy
 import csv
 import dataclasses
@@ -819,10 +820,12 @@ def save_checkpoint(path: str, obj: dict) -> None:
 
 # metrics.csv, one row per log step: episode_return/length are means over the episodes that ended in the
 # window (the previous value is repeated if none did); return_avg20 is the mean of the last 20 episodes
-# (the key metric); eval_return is the mean return of greedy episodes (blank between evaluations); losses are means over the window's updates;
+# (the key metric); eval_return is the mean return of greedy episodes (blank between evaluations);
+# losses are means over the window's updates;
 # sps/ups are env steps and updates per second over the window; wall is seconds since the run began.
-METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "eval_return", "episode_length", "wm", "dec",
-                 "rew", "con", "dyn", "rep", "actor", "critic", "entropy", "ret", "ret_scale", "sps", "ups", "wall"]
+METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "eval_return", "episode_length",
+                 "wm", "dec", "rew", "con", "dyn", "rep", "actor", "critic", "entropy", "ret", "ret_scale",
+                 "sps", "ups", "wall"]
 TIMING_FIELDS = ("sps", "ups", "wall")  # the only columns that differ between two runs of one seed
 
 
@@ -839,7 +842,8 @@ def validate(cfg: Config) -> None:
         raise ValueError(f"imag_cont must be mode or prob, got {cfg.imag_cont!r}")
     if cfg.ladder_episodes and not cfg.env.startswith("VoxelMine"):
         raise ValueError(f"ladder_episodes (RWM Table 1) needs a VoxelMine env, got {cfg.env}")
-    if min(cfg.train_ratio, cfg.imag_starts, cfg.eval_every, cfg.ladder_episodes) < 0 or min(cfg.layers, cfg.eval_episodes) < 1:
+    if (min(cfg.train_ratio, cfg.imag_starts, cfg.eval_every, cfg.ladder_episodes) < 0
+            or min(cfg.layers, cfg.eval_episodes) < 1):
         raise ValueError("train_ratio, imag_starts, eval_every and ladder_episodes must be >= 0, "
                          "layers and eval_episodes >= 1")
 
@@ -989,7 +993,8 @@ def log_row(path: str, window: dict, step: int, updates: int, episodes: int, t_s
     losses = {k: float(np.mean([l[k] for l in window["losses"]])) for k in window["losses"][0]} \
         if window["losses"] else {}
     row = {"env_step": step, "updates": updates, "episodes": episodes, "episode_return": ret,
-           "return_avg20": float(np.mean(recent)) if recent else float("nan"), "eval_return": window.get("eval_return"),
+           "return_avg20": float(np.mean(recent)) if recent else float("nan"),
+           "eval_return": window.get("eval_return"),
            "episode_length": float(np.mean(window["lengths"])) if window["lengths"] else float("nan"),
            **losses, "sps": window["steps"] / dt, "ups": window["updates"] / dt, "wall": now - t_start}
     with open(path, "a", newline="") as f:
@@ -1035,7 +1040,8 @@ class Policy:
         self.state, self.prev, self.first = self.agent.wm.rssm.initial(1, self.agent.device), 0, True
 
     def act(self, obs) -> int:
-        batched = {k: np.asarray(v)[None] for k, v in obs.items()} if isinstance(obs, dict) else np.asarray(obs)[None]
+        batched = ({k: np.asarray(v)[None] for k, v in obs.items()} if isinstance(obs, dict)
+                   else np.asarray(obs)[None])  # a leading axis of one env
         row = make_row(batched, np.array([self.prev]), np.zeros(1), np.array([self.first]), np.zeros(1, bool),
                        self.agent.num_actions)
         t = to_torch(row, self.agent.obs_space, self.agent.device)
@@ -1054,10 +1060,7 @@ def ladder_table(agent: Agent, cfg: Config, path: str) -> dict:
         torch.manual_seed(cfg.ladder_seed)
         ev = envs.evaluate(Policy(agent), "diamond", cfg.ladder_episodes, cfg.ladder_seed, end_on_success=False)
     table = envs.ladder_metrics(ev["per_episode"])
-    deaths = {}
-    for e in ev["per_episode"]:
-        if e["died"]:
-            deaths[e["death_cause"]] = deaths.get(e["death_cause"], 0) + 1
+    deaths = dict(collections.Counter(e["death_cause"] for e in ev["per_episode"] if e["died"]))
     with open(path, "w") as f:
         json.dump({"agent": "dreamer_lite", "episodes": cfg.ladder_episodes,
                    "seeds": [cfg.ladder_seed, cfg.ladder_seed + cfg.ladder_episodes - 1], "wall_s": time.time() - t,

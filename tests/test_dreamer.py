@@ -381,7 +381,8 @@ def test_imagined_continue_flags_mode_or_probability():
 
 def test_target_return_stops_the_run_early(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    out = dl.train(tiny(steps=5_000, target_return=8.0, train_ratio=4, name="target", plots=False))  # random CartPole: ~22
+    # a random CartPole policy averages ~22, so 8 is reached as soon as 20 episodes have ended
+    out = dl.train(tiny(steps=5_000, target_return=8.0, train_ratio=4, name="target", plots=False))
     assert out["env_steps"] < 1_000 and out["return_avg20"] >= 8.0
     assert int(read_metrics(out["run_dir"])[-1]["env_step"]) == out["env_steps"]  # the last row is logged
 
