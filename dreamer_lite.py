@@ -1005,29 +1005,6 @@ def log_row(path: str, window: dict, step: int, updates: int, episodes: int, t_s
 
 
 # -- evaluation and plots --------------------------------------------------------------------------
-@torch.no_grad()
-def collect_episode(agent: Agent, cfg: Config, seed: int, max_len: int, greedy: bool = False) -> dict:
-    """A held-out sequence (fresh env, seed not used in training) with the current policy (greedy: its mode).
-
-    -> replay-layout rows {'obs/<key>': (L, ...), 'action': (L, A), ...} as numpy arrays."""
-    env = gym.vector.SyncVectorEnv([lambda: make_env(cfg.env, cfg.task)])
-    obs, _ = env.reset(seed=seed)
-    A, no = agent.num_actions, np.zeros(1, bool)
-    state, rows = agent.wm.rssm.initial(1, agent.device), []
-    row = make_row(obs, np.zeros(1, int), np.zeros(1), np.ones(1, bool), no, A)
-    for _ in range(max_len):
-        rows.append(row)
-        t = to_torch(row, agent.obs_space, agent.device)
-        state, action = agent.act(state, t["obs"], t["action"], t["is_first"], greedy=greedy)
-        a_idx = action.argmax(-1).cpu().numpy()
-        obs, reward, term, trunc, _ = env.step(a_idx)
-        row = make_row(obs, a_idx, reward, no, term, A)
-        if term[0] or trunc[0]:
-            break
-    env.close()
-    return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
-
-
 class Policy:
     """A trained agent behind envs.evaluate's policy protocol (reset(env, obs), act(obs)) for one env:
     keeps the RSSM state and the previous action; a ~ π (greedy: the mode of π)."""
@@ -1039,15 +1016,35 @@ class Policy:
     def reset(self, env=None, obs=None) -> None:
         self.state, self.prev, self.first = self.agent.wm.rssm.initial(1, self.agent.device), 0, True
 
-    def act(self, obs) -> int:
+    def act(self, obs, reward: float = 0.0, terminal: bool = False) -> int:
+        """obs of one env -> action index. reward, terminal: r_t and terminal_t of the step that produced obs;
+        they only fill self.row, the replay-layout row of this step (collect_episode keeps it)."""
         batched = ({k: np.asarray(v)[None] for k, v in obs.items()} if isinstance(obs, dict)
                    else np.asarray(obs)[None])  # a leading axis of one env
-        row = make_row(batched, np.array([self.prev]), np.zeros(1), np.array([self.first]), np.zeros(1, bool),
-                       self.agent.num_actions)
-        t = to_torch(row, self.agent.obs_space, self.agent.device)
+        self.row = make_row(batched, np.array([self.prev]), np.array([reward]), np.array([self.first]),
+                            np.array([terminal]), self.agent.num_actions)
+        t = to_torch(self.row, self.agent.obs_space, self.agent.device)
         self.state, action = self.agent.act(self.state, t["obs"], t["action"], t["is_first"], greedy=self.greedy)
         self.prev, self.first = int(action[0].argmax()), False
         return self.prev
+
+
+def collect_episode(agent: Agent, cfg: Config, seed: int, max_len: int, greedy: bool = False) -> tuple:
+    """A held-out episode (fresh env, seed not used in training) with the current policy (greedy: its mode).
+
+    -> (replay-layout rows {'obs/<key>': (L, ...), 'action': (L, A), ...} as numpy arrays, episode return)."""
+    env, policy, rows, ret = make_env(cfg.env, cfg.task), Policy(agent, greedy), [], 0.0
+    obs, _ = env.reset(seed=seed)
+    reward, term = 0.0, False
+    for _ in range(max_len):
+        action = policy.act(obs, reward, term)
+        rows.append(policy.row)
+        obs, reward, term, trunc, _ = env.step(action)
+        ret += float(reward)
+        if term or trunc:
+            break
+    env.close()
+    return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}, ret
 
 
 def ladder_table(agent: Agent, cfg: Config, path: str) -> dict:
@@ -1072,7 +1069,7 @@ def evaluate(agent: Agent, cfg: Config, episodes: int, max_len: int = 100_000) -
     """Mean return of `episodes` greedy episodes on env seeds 2**20 + 100 * seed + i (never trained on).
     Runs on a fork of torch's RNG, so evaluating does not change the training run."""
     with torch.random.fork_rng(devices=[]):
-        returns = [collect_episode(agent, cfg, 2 ** 20 + 100 * cfg.seed + i, max_len, greedy=True)["reward"].sum()
+        returns = [collect_episode(agent, cfg, 2 ** 20 + 100 * cfg.seed + i, max_len, greedy=True)[1]
                    for i in range(episodes)]
     return float(np.mean(returns))
 
@@ -1117,7 +1114,7 @@ def plot_open_loop(agent: Agent, cfg: Config, png_path: str, max_len: int = 100)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    seq = collect_episode(agent, cfg, seed=cfg.seed + 10_000, max_len=max_len)
+    seq, _ = collect_episode(agent, cfg, seed=cfg.seed + 10_000, max_len=max_len)
     ctx = min(cfg.open_loop_context, len(seq["is_first"]) - 1)
     pred = open_loop_prediction(agent.wm, seq, agent.obs_space, ctx)
     panels = []

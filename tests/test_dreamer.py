@@ -344,6 +344,10 @@ def test_greedy_evaluation_logged_and_leaves_training_unchanged(tmp_path, monkey
     a, b, c = (read_metrics(r["run_dir"]) for r in runs)
     assert [r["eval_return"] != "" for r in a] == [False, True, False]  # rows at 50, 100, 150
     assert float(a[1]["eval_return"]) >= 8 and a[1]["eval_return"] == b[1]["eval_return"]
+    env = dl.make_env("CartPole-v1")
+    agent = dl.Agent(env.observation_space, 2, tiny(), torch.device("cpu"))
+    rows, ret = dl.collect_episode(agent, tiny(), seed=7, max_len=500)
+    assert ret == len(rows["is_first"]) and rows["is_first"][0] == 1  # +1 per step, the last step's included
     strip = lambda rows: [{k: v for k, v in r.items() if k not in (*dl.TIMING_FIELDS, "eval_return")} for r in rows]
     assert strip(a) == strip(c)
 
