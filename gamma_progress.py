@@ -47,6 +47,9 @@ class Config:
     steps: int = arg(20_000, "environment steps")
     seed: int = arg(0, "seeds numpy, torch and the env")
     gamma: float = arg(0.9995, "Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new after every world-model update")
+    theta_old: str = arg("mixture", "θ_old as Eq. 4's mixture of θ_1..θ_k, weights γ^(k-i) normalised to sum 1 "
+                                    "(mixture), or Eq. 5 started at θ_old = θ_0, which keeps γ^k of the random "
+                                    "init (ema); see the README", choices=("mixture", "ema"))
     gamma_fast: float = arg(0.0, "not in the paper: reward against θ_fast, an EMA of θ_new at this rate (0: θ_new)")
     group_rate: float = arg(0.01, "per-group progress (not in the paper, see the README): reward Σ_k f_k ρ_k, ρ_k an "
                                   "EMA of group k's progress at this rate per window (0: Eq. 6 per window, as printed)")
@@ -65,6 +68,9 @@ class Config:
     eps_start: float = arg(1.0, "ε-greedy: initial ε")
     eps_end: float = arg(0.05, "ε-greedy: final ε")
     eps_decay: float = arg(0.2, "ε-greedy: fraction of the run over which ε decays linearly")
+    q_reward: str = arg("current", "with --group-rate > 0, the DQN replays a window with its reward Σ_k f_k ρ_k under "
+                                   "the current ρ (current) or as stored when it was collected (stored, Algorithm 1)",
+                        choices=("current", "stored"))
     reward_mask_weight: float = arg(1.0, "weight of the mask cross-entropy in the progress reward (1: the paper's L)")
     reward_norm: float = arg(1e-3, "divide rewards by their running RMS, an EMA of this rate per step (0: off)")
     prefill: int = arg(500, "random steps before the first update")
@@ -224,6 +230,17 @@ def world_model_loss(pos, logit, c, m, slot_valid, ce_weight=1.0):
     return ((se + ce_weight * ce) * slot_valid[:, None, None]).sum((2, 3))
 
 
+def paired_loss(wm_a, wm_b, x, a, ce_weight=1.0):
+    """(wm_a.loss(x, a), wm_b.loss(x, a)) in one batched pass: the two models' K components are stacked
+    into 2K, which costs about one pass (the per-op overhead dominates at these sizes). Returns (K, B) twice."""
+    state_b = wm_b.state_dict()
+    both = {name: torch.cat([t, state_b[name]]) for name, t in wm_a.state_dict().items()}  # (2K, ...)
+    pos, logit = torch.func.functional_call(wm_a, both, (x, a))  # (2K, B, τ_out, S, 2), (2K, B, τ_out, S)
+    c, m = wm_a.targets(x)
+    loss = world_model_loss(pos, logit, torch.cat([c, c]), torch.cat([m, m]), both["slot_valid"], ce_weight)
+    return loss.chunk(2)
+
+
 # -- curiosity signal: γ-Progress (Eq. 4-6) -----------------------------------------------------------
 
 
@@ -242,39 +259,66 @@ class GammaProgress:
 
     trains_controller = True
 
-    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0, group_rate=0.0):
+    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0, group_rate=0.0, mixture=True):
         self.theta_new, self.gamma, self.ce_weight, self.gamma_fast = world_model, gamma, ce_weight, gamma_fast
-        self.theta_old = frozen_copy(world_model)  # θ_old starts at θ_new
+        self.theta_old = frozen_copy(world_model)  # θ_old starts at θ_new = θ_0
+        self.mixture, self.k = mixture, 0  # k: world-model updates so far
         self.theta_fast = frozen_copy(world_model) if gamma_fast else world_model
         self.group_rate = group_rate
         self.rho = world_model.slot_valid.new_zeros(len(world_model.slot_valid))  # ρ_k (K,), on the model's device
 
     @torch.no_grad()
+    def progress(self, x, a):
+        """-c of Eq. 6 per component, L(θ_old) - L(θ_new): (K, B)."""
+        old, new = paired_loss(self.theta_old, self.theta_fast, x, a, self.ce_weight)
+        return old - new
+
+    @torch.no_grad()
     def reward(self, x, a):
-        old, new = self.theta_old.loss(x, a, self.ce_weight), self.theta_fast.loss(x, a, self.ce_weight)
-        progress = old - new  # (K, B): -c of Eq. 6 per component
+        progress = self.progress(x, a)  # (K, B)
         if not self.group_rate:
             return progress.sum(0)  # Eq. 6: -c, summed over k
-        f = self.theta_new.targets(x)[1].amax(-1).mean(-1)  # (K, B) share of output frames showing group k
+        f = self.frames_shown(x)  # (K, B)
         shown = (f > 0).float()
         n = shown.sum(1)  # (K,) windows that show group k
         mean = (progress * shown).sum(1) / n.clamp(min=1)
         self.rho += (1 - (1 - self.group_rate) ** n) * (mean - self.rho)  # n EMA steps towards the mean
-        return (f * self.rho[:, None]).sum(0)
+        return self.credit(x)
+
+    @torch.no_grad()
+    def credit(self, x):
+        """Σ_k f_k ρ_k per window under the current ρ: (B,). f_k is fixed by the window, but ρ_k moves;
+        replaying old windows with the ρ of their time keeps crediting a group for progress it no longer
+        makes, and the controller locks on to it (README)."""
+        return (self.frames_shown(x) * self.rho[:, None]).sum(0)
+
+    def frames_shown(self, x):
+        """f_k: the share of the window's output frames that show group k, (K, B)."""
+        return self.theta_new.targets(x)[1].amax(-1).mean(-1)
 
     @torch.no_grad()
     def update(self, x, a, wm_loss):
-        ema(self.theta_old, self.theta_new, self.gamma)  # Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new
+        self.k += 1
+        ema(self.theta_old, self.theta_new, self.decay(self.gamma))  # Eq. 5 (Eq. 4 normalised by default)
         if self.gamma_fast:
-            ema(self.theta_fast, self.theta_new, self.gamma_fast)
+            ema(self.theta_fast, self.theta_new, self.decay(self.gamma_fast))
+
+    def decay(self, gamma):
+        """Eq. 5's γ for update k. Started at θ_0, Eq. 5 keeps γ^k of the random init (8.7% after 4,876
+        updates at γ = 0.9995, enough to dominate L(θ_old)). Eq. 4 sums θ_1..θ_k only; read as a mixture
+        (weights summing to 1) it is Eq. 5 at the rate (1-γ) / (1-γ^k), Adam's bias correction: θ_old = θ_1
+        after the first update, and the rate tends to 1-γ."""
+        if not self.mixture:
+            return gamma
+        return 1 - ((1 - gamma) / (1 - gamma ** self.k) if gamma < 1 else 1 / self.k)
 
     def state_dict(self):
         fast = {"theta_fast": self.theta_fast.state_dict()} if self.gamma_fast else {}
-        return {"theta_old": self.theta_old.state_dict(), "rho": self.rho, **fast}
+        return {"theta_old": self.theta_old.state_dict(), "rho": self.rho, "k": self.k, **fast}
 
     def load_state_dict(self, state):
         self.theta_old.load_state_dict(state["theta_old"])
-        self.rho = state["rho"]
+        self.rho, self.k = state["rho"], state["k"]
         if self.gamma_fast:
             self.theta_fast.load_state_dict(state["theta_fast"])
 
@@ -325,6 +369,10 @@ class RewardScale:
 
     def __init__(self, rate):
         self.rate, self.sq = rate, None
+
+    def divide(self, r):
+        """r divided by the current scale, without updating it."""
+        return r / (math.sqrt(self.sq) + 1e-8) if self.rate and self.sq is not None else r
 
     def normalize(self, r):  # r (N,) in collection order
         if not self.rate:
@@ -399,7 +447,8 @@ def adam(params, lr):
 
 
 def gamma_signal(world_model, cfg):
-    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.gamma_fast, cfg.group_rate)
+    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.gamma_fast, cfg.group_rate,
+                         cfg.theta_old == "mixture")
 
 
 def train(cfg, make_signal=gamma_signal, method="gamma"):
@@ -480,7 +529,10 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 wm_opt.step()  # θ_new <- θ_new - η_ω ∇L(θ_new, b_j)
                 signal.update(x, a, per_sample.detach())  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new
                 if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
-                    q_loss = dqn_update(q, q_target, q_opt, *map(tensor, buf.transitions(b)), cfg.q_discount)
+                    s, act, r, s_next = map(tensor, buf.transitions(b))  # r: rewards of the windows x of b_j
+                    if cfg.q_reward == "current" and getattr(signal, "group_rate", 0):
+                        r = reward_scale.divide(signal.credit(x))
+                    q_loss = dqn_update(q, q_target, q_opt, s, act, r, s_next, cfg.q_discount)
                     n_q_updates += 1
                     if n_q_updates % cfg.target_every == 0:
                         q_target.load_state_dict(q.state_dict())

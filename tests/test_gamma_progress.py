@@ -24,7 +24,7 @@ def tiny_model(env, hidden=32, seed=0):
 def test_ema_update_is_eq5():
     env = envs.PlayroomEnv()
     wm = tiny_model(env)
-    sig = gp.GammaProgress(wm, gamma=0.9)
+    sig = gp.GammaProgress(wm, gamma=0.9, mixture=False)
     with torch.no_grad():
         for p in wm.parameters():
             p.add_(torch.randn_like(p))  # θ_new moves away from θ_old
@@ -34,10 +34,46 @@ def test_ema_update_is_eq5():
         assert torch.allclose(p_old, 0.9 * p_before + 0.1 * p_new, atol=1e-6)
 
 
+def test_mixture_is_eq4_normalised_and_forgets_the_init():
+    env = envs.PlayroomEnv()
+    wm = tiny_model(env)
+    theta_0 = [p.clone() for p in wm.parameters()]
+    sig, g = gp.GammaProgress(wm, gamma=0.9), 0.9
+    thetas = []
+    for k in range(3):
+        with torch.no_grad():
+            for p in wm.parameters():
+                p.add_(torch.randn_like(p))
+        thetas.append([p.clone() for p in wm.parameters()])
+        sig.update(None, None, None)
+        if k == 0:  # after the first update θ_old = θ_1: nothing of θ_0 is left
+            for p_old, p_1 in zip(sig.theta_old.parameters(), thetas[0]):
+                assert torch.allclose(p_old, p_1, atol=1e-6)
+    w = torch.tensor([g ** 2, g, 1.0]) / (1 + g + g ** 2)  # Eq. 4: γ^(k-i) over θ_1..θ_3, summing to 1
+    for j, p_old in enumerate(sig.theta_old.parameters()):
+        want = sum(w[i] * thetas[i][j] for i in range(3))
+        assert torch.allclose(p_old, want, atol=1e-5)
+        assert not torch.allclose(p_old, theta_0[j] * g ** 3 + (1 - g ** 3) * want, atol=1e-3)  # the ema mode
+    assert sig.decay(0.9) == pytest.approx(1 - 0.1 / (1 - 0.9 ** 3))
+
+
+def test_paired_loss_equals_two_separate_passes():
+    env = envs.PlayroomEnv()
+    wm_a, wm_b = tiny_model(env, seed=0), tiny_model(env, seed=1)
+    x, a = torch.rand(5, 6, envs.OBS_DIM), torch.randint(0, 9, (5, 5))
+    x[:, :, 2 * envs.N_SLOTS:3 * envs.N_SLOTS] = (x[:, :, 2 * envs.N_SLOTS:3 * envs.N_SLOTS] > 0.5).float()  # 0/1 masks
+    with torch.no_grad():
+        la, lb = gp.paired_loss(wm_a, wm_b, x, a, ce_weight=0.5)
+        assert la.shape == lb.shape == (len(env.groups), 5)
+        assert torch.allclose(la, wm_a.loss(x, a, 0.5), atol=1e-5)
+        assert torch.allclose(lb, wm_b.loss(x, a, 0.5), atol=1e-5)
+        assert not torch.allclose(la, lb)
+
+
 def test_fast_ema_reward_compares_old_with_fast():
     env = envs.PlayroomEnv()
     wm = tiny_model(env)
-    sig = gp.GammaProgress(wm, gamma=0.9, gamma_fast=0.5)
+    sig = gp.GammaProgress(wm, gamma=0.9, gamma_fast=0.5, mixture=False)
     with torch.no_grad():
         for p in wm.parameters():
             p.add_(torch.randn_like(p))
@@ -63,20 +99,26 @@ def test_group_progress_is_an_ema_of_each_groups_progress_where_it_is_shown():
     masks[3, 2, :, :] = 1  # window 2: group 3 in both frames; group 2 is never shown
 
     class Stub:
-        def __init__(self, loss=None):
-            self.value = loss
-
-        def loss(self, x, a, ce_weight):
-            return self.value
-
         def targets(self, x):
             return None, masks
 
-    sig.theta_old, sig.theta_fast, sig.theta_new = Stub(progress), Stub(torch.zeros(K, B)), Stub()
+    sig.progress, sig.theta_new = lambda x, a: progress, Stub()
     r = sig.reward(None, None)
     # ρ_0: 2 windows, mean 2 -> 0 + (1 - 0.5²)·2 = 1.5; ρ_1: 1 window -> 0.5·2 = 1; ρ_2 stays 0; ρ_3: 0.5·4 = 2
     assert torch.allclose(sig.rho, torch.tensor([1.5, 1.0, 0.0, 2.0]))
     assert torch.allclose(r, torch.tensor([1.5, 0.5 * 1.5 + 0.5 * 1.0, 2.0]))
+    # replayed later, the same windows are credited with the ρ of that time (--q-reward current)
+    sig.rho = torch.tensor([0.0, 4.0, 1.0, 1.0])
+    assert torch.allclose(sig.credit(None), torch.tensor([0.0, 0.5 * 0.0 + 0.5 * 4.0, 1.0]))
+
+
+def test_reward_scale_divide_uses_the_running_scale_without_updating_it():
+    scale = gp.RewardScale(0.5)
+    assert np.allclose(scale.divide(np.array([3.0])), [3.0])  # nothing seen yet: unchanged
+    scale.normalize(np.array([2.0, 4.0]))  # sq: 4 -> 4 + 0.5 (16 - 4) = 10
+    assert scale.sq == pytest.approx(10.0)
+    assert np.allclose(scale.divide(np.array([1.0])), [1 / np.sqrt(10.0)], atol=1e-6)
+    assert scale.sq == pytest.approx(10.0)
 
 
 def test_loss_formula_and_masking():
@@ -176,6 +218,30 @@ def small_cfg(tmp_path, **kw):
 def read_csv(path):
     with open(path) as f:
         return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("q_reward", ["current", "stored"])
+def test_dqn_replays_rewards_under_the_current_rho_or_as_stored(tmp_path, monkeypatch, q_reward):
+    seen = []
+    real_credit, real_update = gp.GammaProgress.credit, gp.dqn_update
+
+    def credit(self, x):
+        out = real_credit(self, x)
+        seen.append(("credit", out.clone()))
+        return out
+
+    def update(q, q_target, opt, s, a, r, s_next, discount):
+        seen.append(("dqn", r.clone()))
+        return real_update(q, q_target, opt, s, a, r, s_next, discount)
+
+    monkeypatch.setattr(gp.GammaProgress, "credit", credit)
+    monkeypatch.setattr(gp, "dqn_update", update)
+    gp.train(small_cfg(tmp_path, steps=300, q_reward=q_reward, reward_norm=0.0))
+    dqn = [i for i, (kind, _) in enumerate(seen) if kind == "dqn"]
+    assert len(dqn) > 10
+    for i in dqn:  # in "current" mode the DQN's reward is the credit computed just before it, on b_j
+        replayed = seen[i - 1][0] == "credit" and torch.equal(seen[i - 1][1], seen[i][1])
+        assert replayed == (q_reward == "current")
 
 
 def test_end_to_end_outputs_resume_and_determinism(tmp_path):
