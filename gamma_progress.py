@@ -3,9 +3,11 @@
 Read with ../shared/papers/000_e8d981ff6e8a77af.txt: Section 4 (Eq. 3-6), Section 5 and Algorithm 1.
 A curious agent at the centre of the Playroom (envs.py) rotates its gaze; a world model of one
 LSTM component per behaviour group I_k learns to predict the agents it sees; a DQN controller is
-rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential moving average of θ_new.
-By default that progress is averaged per group before it is credited (--group-rate, not in the paper;
-the README shows why); --group-rate 0 is Eq. 6 as printed.
+rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential moving average of θ_new:
+Eq. 4's mixture of θ_1..θ_k, its weights normalised (--theta-old; Eq. 5 from θ_0 keeps some random init).
+By default that progress is averaged per group before it is credited, and replayed
+windows are credited under the current averages (--group-rate, --q-reward; not in the paper, the README
+shows why); --group-rate 0 is Eq. 6 as printed.
 
 Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, ~90 s on a laptop)
      python gamma_progress.py --animate reaching --seed 1 --gif
