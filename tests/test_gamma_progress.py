@@ -179,7 +179,7 @@ def test_reward_positive_on_a_window_being_learned():
     for _ in range(50):
         loss = wm.loss(x, a).sum(0).mean()
         opt.zero_grad(), loss.backward(), opt.step()
-        sig.update(x, a, None)  # θ_old lags: it keeps 0.9995^50 ~ 98% of the initial weights
+        sig.update(x, a, None)  # θ_old lags: at γ = 0.9995 the mixture of θ_1..θ_50 weighs them almost equally
     r = sig.reward(x, a)
     assert r.shape == (len(x),) and r.mean() > 0 and (r > 0).float().mean() > 0.9
 
