@@ -194,10 +194,10 @@ class ComponentWorldModel(nn.Module):
             gx = torch.bmm(seq.flatten(1, 2), self.w_ih[layer]).unflatten(1, (B, T)) + self.b[layer][:, :, None]
             h = c = gx.new_zeros(K, B, H)  # (K, B, H)
             outs = []
-            for t in range(T):
-                gates = gx[:, :, t] + torch.bmm(h, self.w_hh[layer])  # (K, B, 4H): i, f, o | g
-                i, f, o = torch.sigmoid(gates[..., :3 * H]).chunk(3, -1)  # one sigmoid for three gates
-                c = f * c + i * torch.tanh(gates[..., 3 * H:])
+            for gx_t in gx.unbind(2):  # unbind and split, not indexing: their backward does not zero-fill gx
+                ifo, g = (gx_t + torch.bmm(h, self.w_hh[layer])).split([3 * H, H], -1)  # (K, B, 4H) gates
+                i, f, o = torch.sigmoid(ifo).chunk(3, -1)  # one sigmoid for three gates
+                c = f * c + i * torch.tanh(g)
                 h = o * torch.tanh(c)
                 outs.append(h)
             seq = torch.stack(outs, 2)  # (K, B, T, H)
