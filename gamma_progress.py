@@ -531,10 +531,10 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 wm_opt.step()  # θ_new <- θ_new - η_ω ∇L(θ_new, b_j)
                 signal.update(x, a, per_sample.detach())  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new
                 if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
-                    s, act, r, s_next = map(tensor, buf.transitions(b))  # r: rewards of the windows x of b_j
+                    s_j, a_j, r_j, s_next_j = map(tensor, buf.transitions(b))  # r_j: rewards of the windows x
                     if cfg.q_reward == "current" and getattr(signal, "group_rate", 0):
-                        r = reward_scale.divide(signal.credit(x))
-                    q_loss = dqn_update(q, q_target, q_opt, s, act, r, s_next, cfg.q_discount)
+                        r_j = reward_scale.divide(signal.credit(x))
+                    q_loss = dqn_update(q, q_target, q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)
                     n_q_updates += 1
                     if n_q_updates % cfg.target_every == 0:
                         q_target.load_state_dict(q.state_dict())
