@@ -285,7 +285,7 @@ class GammaProgress:
         n = shown.sum(1)  # (K,) windows that show group k
         mean = (progress * shown).sum(1) / n.clamp(min=1)
         self.rho += (1 - (1 - self.group_rate) ** n) * (mean - self.rho)  # n EMA steps towards the mean
-        return self.credit(x)
+        return (f * self.rho[:, None]).sum(0)  # Σ_k f_k ρ_k, as credit(x)
 
     @torch.no_grad()
     def credit(self, x):

@@ -1,4 +1,5 @@
-"""Curiosity baselines on hand-made cases, the sweep (runs, skipping, files) and Tables 1-2 aggregation."""
+"""Curiosity baselines on hand-made cases, the sweep (runs, skipping, files) and Tables 1-2 aggregation;
+benchmarks (-m bench) for issue 4's outcome against random gaze and its speed target."""
 import dataclasses
 import importlib.util
 import os
@@ -169,3 +170,30 @@ def test_compare_needs_random_and_a_spec():
                          "--steps", "10"])
     with pytest.raises(SystemExit):
         bl.compare_main([])
+
+
+# -- benchmarks (python -m pytest -m bench tests/test_baselines.py -s) ---------------------------------------
+@pytest.mark.bench
+def test_bench_gamma_progress_against_random_gaze(tmp_path):
+    """Issue 4's measured outcome: mixture world, chasing and reaching, 3 seeds, default steps. γ-Progress's
+    animate/noise attention >= 2x Random's, its animate share >= 1.5x, its final animate loss below Random's
+    (means over seeds). ~12 minutes on 2 cores."""
+    configs = bl.sweep_configs(str(tmp_path), ("gamma", "random"), ("mixture",), ("chasing", "reaching"), ("det",),
+                               seeds=3, steps=gp.Config().steps)
+    bl.run_sweep(configs, workers=2)
+    results = bl.load_results(configs)
+    for beh in ("chasing", "reaching"):
+        mean = {m: {k: np.mean([r[k] for r in bl._group(results, method=m, behavior=beh)])
+                    for k in ("ratio", "share", "final_loss")} for m in ("gamma", "random")}
+        print(beh, mean)
+        assert mean["gamma"]["ratio"] >= 2 * mean["random"]["ratio"], beh
+        assert mean["gamma"]["share"] >= 1.5 * mean["random"]["share"], beh
+        assert mean["gamma"]["final_loss"] < mean["random"]["final_loss"], beh
+
+
+@pytest.mark.bench
+def test_bench_gamma_progress_speed(tmp_path):
+    """Issue 4's speed target at the defaults (2 torch threads): >= 250 env steps/s of training."""
+    summary = gp.train(dataclasses.replace(gp.Config(), quiet=True, out=str(tmp_path), name="speed"))
+    print(f"{summary['steps_per_s']:.1f} env steps/s ({summary['steps_per_cpu_s']:.1f} per CPU-second)")
+    assert summary["steps_per_s"] >= 250
