@@ -4,7 +4,7 @@ Read with ../shared/papers/000_e8d981ff6e8a77af.txt: Section 4 (Eq. 3-6), Sectio
 A curious agent at the centre of the Playroom (envs.py) rotates its gaze; a world model of one
 LSTM component per behaviour group I_k learns to predict the agents it sees; a DQN controller is
 rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential moving average of θ_new:
-Eq. 4's mixture of θ_1..θ_k, its weights normalised (--theta-old; Eq. 5 from θ_0 keeps some random init).
+Eq. 5 started at θ_old = θ_0 (--theta-old mixture: Eq. 4's mixture of θ_1..θ_k, without θ_0's remnant).
 By default that progress is averaged per group before it is credited, and replayed
 windows are credited under the current averages (--group-rate, --q-reward; not in the paper, the README
 shows why); --group-rate 0 is Eq. 6 as printed.
@@ -49,9 +49,9 @@ class Config:
     steps: int = arg(20_000, "environment steps")
     seed: int = arg(0, "seeds numpy, torch and the env")
     gamma: float = arg(0.9995, "Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new after every world-model update")
-    theta_old: str = arg("mixture", "θ_old as Eq. 4's mixture of θ_1..θ_k, weights γ^(k-i) normalised to sum 1 "
-                                    "(mixture), or Eq. 5 started at θ_old = θ_0, which keeps γ^k of the random "
-                                    "init (ema); see the README", choices=("mixture", "ema"))
+    theta_old: str = arg("ema", "θ_old as Eq. 5 started at θ_old = θ_0, which keeps γ^k of the random init (ema), "
+                                "or Eq. 4's mixture of θ_1..θ_k, weights γ^(k-i) normalised to sum 1 (mixture); "
+                                "see the README", choices=("ema", "mixture"))
     gamma_fast: float = arg(0.0, "not in the paper: reward against θ_fast, an EMA of θ_new at this rate (0: θ_new)")
     group_rate: float = arg(0.01, "per-group progress (not in the paper, see the README): reward Σ_k f_k ρ_k, ρ_k an "
                                   "EMA of group k's progress at this rate per window (0: Eq. 6 per window, as printed)")
@@ -171,6 +171,11 @@ class ComponentWorldModel(nn.Module):
         self.w_ih = nn.ParameterList([stacked(n_in, 4 * H, fan_in=H), stacked(H, 4 * H, fan_in=H)])
         self.w_hh = nn.ParameterList([stacked(H, 4 * H, fan_in=H), stacked(H, 4 * H, fan_in=H)])
         self.b = nn.ParameterList([stacked(1, 4 * H, fan_in=H), stacked(1, 4 * H, fan_in=H)])
+        # Gates (i, f, o, g) share one sigmoid: the candidate g = 2σ(z) - 1 = tanh(z / 2) (this torch build's tanh
+        # is ~3x slower than its sigmoid), so g's columns start at twice PyTorch's init: an nn.LSTM at init.
+        with torch.no_grad():
+            for w in [*self.w_ih, *self.w_hh, *self.b]:
+                w[..., 3 * H:] *= 2
         n_mlp = H + (tau_out - 1) * N_ACTIONS
         self.w1, self.b1 = stacked(n_mlp, H, fan_in=n_mlp), stacked(1, H, fan_in=n_mlp)
         self.w2, self.b2 = stacked(H, tau_out * S * 3, fan_in=H), stacked(1, tau_out * S * 3, fan_in=H)
@@ -185,23 +190,27 @@ class ComponentWorldModel(nn.Module):
         shared = torch.cat([rest, onehot[:, :self.tau_in]], -1).expand(K, -1, -1, -1)  # (K, B, τ_in, R + 9)
         return torch.cat([ck, mk, shared], -1), onehot[:, self.tau_in:].flatten(1)
 
-    def forward(self, x, a):
-        inp, future = self.component_inputs(x, a)  # (K, B, τ_in, n_in), (B, (τ_out-1)·9)
+    def lstm(self, inp):
+        """The K 2-layer LSTMs over inputs (K, B, T, n_in); returns the last step's hidden state (K, B, H)."""
         K, B, T, _ = inp.shape
-        S, H = self.slot_idx.shape[1], self.w_hh[0].shape[1]
+        H = self.w_hh[0].shape[1]
         seq = inp
-        for layer in range(2):  # 2-layer LSTM, the input projection of all steps in one bmm
+        for layer in range(2):  # the input projection of all steps in one bmm
             gx = torch.bmm(seq.flatten(1, 2), self.w_ih[layer]).unflatten(1, (B, T)) + self.b[layer][:, :, None]
             h = c = gx.new_zeros(K, B, H)  # (K, B, H)
             outs = []
-            for gx_t in gx.unbind(2):  # unbind and split, not indexing: their backward does not zero-fill gx
-                ifo, g = (gx_t + torch.bmm(h, self.w_hh[layer])).split([3 * H, H], -1)  # (K, B, 4H) gates
-                i, f, o = torch.sigmoid(ifo).chunk(3, -1)  # one sigmoid for three gates
-                c = f * c + i * torch.tanh(g)
+            for gx_t in gx.unbind(2):  # unbind, not indexing: its backward does not zero-fill gx
+                i, f, o, g = torch.sigmoid(torch.baddbmm(gx_t, h, self.w_hh[layer])).chunk(4, -1)  # (K, B, H) each
+                c = f * c + i * (2 * g - 1)  # tanh of half the candidate's pre-activation, see __init__
                 h = o * torch.tanh(c)
                 outs.append(h)
             seq = torch.stack(outs, 2)  # (K, B, T, H)
-        z = torch.cat([h, future.expand(K, -1, -1)], -1)  # (K, B, H + (τ_out-1)·9)
+        return h
+
+    def forward(self, x, a):
+        inp, future = self.component_inputs(x, a)  # (K, B, τ_in, n_in), (B, (τ_out-1)·9)
+        K, S = self.slot_idx.shape
+        z = torch.cat([self.lstm(inp), future.expand(K, -1, -1)], -1)  # (K, B, H + (τ_out-1)·9)
         z = torch.relu(torch.baddbmm(self.b1, z, self.w1))
         y = torch.baddbmm(self.b2, z, self.w2).unflatten(-1, (self.tau_out, -1, 3))  # (K, B, τ_out, S, 3)
         # Positions are predicted as a displacement from the last input frame's (masked) position: our
@@ -261,7 +270,7 @@ class GammaProgress:
 
     trains_controller = True
 
-    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0, group_rate=0.0, mixture=True):
+    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0, group_rate=0.0, mixture=False):
         self.theta_new, self.gamma, self.ce_weight, self.gamma_fast = world_model, gamma, ce_weight, gamma_fast
         self.theta_old = frozen_copy(world_model)  # θ_old starts at θ_new = θ_0
         self.mixture, self.k = mixture, 0  # k: world-model updates so far

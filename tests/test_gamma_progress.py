@@ -38,7 +38,7 @@ def test_mixture_is_eq4_normalised_and_forgets_the_init():
     env = envs.PlayroomEnv()
     wm = tiny_model(env)
     theta_0 = [p.clone() for p in wm.parameters()]
-    sig, g = gp.GammaProgress(wm, gamma=0.9), 0.9
+    sig, g = gp.GammaProgress(wm, gamma=0.9, mixture=True), 0.9
     thetas = []
     for k in range(3):
         with torch.no_grad():
@@ -162,6 +162,30 @@ def test_components_are_independent():
     assert not torch.allclose(pos[3], pos2[3])
 
 
+def test_component_lstm_is_torchs_lstm():
+    """Each component is a standard 2-layer LSTM: its sigmoid-only candidate gate (2σ(z) - 1 on doubled
+    weights) gives nn.LSTM's output once the weights are copied over, in nn.LSTM's gate order (i, f, g, o)."""
+    env = envs.PlayroomEnv("mixture", "chasing")
+    wm = tiny_model(env, hidden=16)
+    inp, _ = wm.component_inputs(torch.rand(3, 6, envs.OBS_DIM), torch.randint(0, 9, (3, 5)))  # (K, B, T, n_in)
+    k, H = 2, 16
+    ref = torch.nn.LSTM(inp.shape[-1], H, num_layers=2, batch_first=True)
+
+    def reorder(w):  # ours (in, 4H) in gate order (i, f, o, 2·g) -> torch's (4H, in) in order (i, f, g, o)
+        i, f, o, g = w.T.chunk(4)
+        return torch.cat([i, f, g / 2, o])
+
+    with torch.no_grad():
+        for layer in range(2):
+            getattr(ref, f"weight_ih_l{layer}").copy_(reorder(wm.w_ih[layer][k]))
+            getattr(ref, f"weight_hh_l{layer}").copy_(reorder(wm.w_hh[layer][k]))
+            getattr(ref, f"bias_ih_l{layer}").copy_(reorder(wm.b[layer][k])[:, 0])
+            getattr(ref, f"bias_hh_l{layer}").zero_()
+        want = ref(inp[k])[0][:, -1]  # (B, H)
+        assert torch.allclose(wm.lstm(inp)[k], want, atol=1e-6)
+    assert reorder(wm.w_hh[1][k]).abs().max() <= H ** -0.5 < wm.w_hh[1][k].abs().max()  # torch's init, g doubled
+
+
 def windows_of(behavior, n=8, seed=0):
     v = envs.validation_set(behavior, n=n, seed=seed, T=40)
     starts = np.arange(40 + 1 - 6 + 1)
@@ -170,16 +194,17 @@ def windows_of(behavior, n=8, seed=0):
     return torch.as_tensor(x), torch.as_tensor(a), v["quadrant"]
 
 
-def test_reward_positive_on_a_window_being_learned():
+@pytest.mark.parametrize("mixture", [False, True])
+def test_reward_positive_on_a_window_being_learned(mixture):
     env = envs.PlayroomEnv("mixture", "chasing")
     wm = tiny_model(env)
-    sig = gp.GammaProgress(wm, gamma=0.9995)
+    sig = gp.GammaProgress(wm, gamma=0.9995, mixture=mixture)
     opt = torch.optim.Adam(wm.parameters(), lr=1e-3)
     x, a, _ = windows_of("periodic")
     for _ in range(50):
         loss = wm.loss(x, a).sum(0).mean()
         opt.zero_grad(), loss.backward(), opt.step()
-        sig.update(x, a, None)  # θ_old lags: at γ = 0.9995 the mixture of θ_1..θ_50 weighs them almost equally
+        sig.update(x, a, None)  # θ_old lags: ~97.5% θ_0 (ema), or θ_1..θ_50 weighed almost equally (mixture)
     r = sig.reward(x, a)
     assert r.shape == (len(x),) and r.mean() > 0 and (r > 0).float().mean() > 0.9
 
