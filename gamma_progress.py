@@ -171,11 +171,6 @@ class ComponentWorldModel(nn.Module):
         self.w_ih = nn.ParameterList([stacked(n_in, 4 * H, fan_in=H), stacked(H, 4 * H, fan_in=H)])
         self.w_hh = nn.ParameterList([stacked(H, 4 * H, fan_in=H), stacked(H, 4 * H, fan_in=H)])
         self.b = nn.ParameterList([stacked(1, 4 * H, fan_in=H), stacked(1, 4 * H, fan_in=H)])
-        # Gates (i, f, o, g) share one sigmoid: the candidate g = 2σ(z) - 1 = tanh(z / 2) (this torch build's tanh
-        # is ~3x slower than its sigmoid), so g's columns start at twice PyTorch's init: an nn.LSTM at init.
-        with torch.no_grad():
-            for w in [*self.w_ih, *self.w_hh, *self.b]:
-                w[..., 3 * H:] *= 2
         n_mlp = H + (tau_out - 1) * N_ACTIONS
         self.w1, self.b1 = stacked(n_mlp, H, fan_in=n_mlp), stacked(1, H, fan_in=n_mlp)
         self.w2, self.b2 = stacked(H, tau_out * S * 3, fan_in=H), stacked(1, tau_out * S * 3, fan_in=H)
@@ -199,9 +194,10 @@ class ComponentWorldModel(nn.Module):
             gx = torch.bmm(seq.flatten(1, 2), self.w_ih[layer]).unflatten(1, (B, T)) + self.b[layer][:, :, None]
             h = c = gx.new_zeros(K, B, H)  # (K, B, H)
             outs = []
-            for gx_t in gx.unbind(2):  # unbind, not indexing: its backward does not zero-fill gx
-                i, f, o, g = torch.sigmoid(torch.baddbmm(gx_t, h, self.w_hh[layer])).chunk(4, -1)  # (K, B, H) each
-                c = f * c + i * (2 * g - 1)  # tanh of half the candidate's pre-activation, see __init__
+            for gx_t in gx.unbind(2):  # unbind and split, not indexing: their backward does not zero-fill gx
+                ifo, g = torch.baddbmm(gx_t, h, self.w_hh[layer]).split([3 * H, H], -1)  # gates (i, f, o), g
+                i, f, o = torch.sigmoid(ifo).chunk(3, -1)  # one sigmoid for three gates, (K, B, H) each
+                c = f * c + i * torch.tanh(g)
                 h = o * torch.tanh(c)
                 outs.append(h)
             seq = torch.stack(outs, 2)  # (K, B, T, H)

@@ -163,17 +163,17 @@ def test_components_are_independent():
 
 
 def test_component_lstm_is_torchs_lstm():
-    """Each component is a standard 2-layer LSTM: its sigmoid-only candidate gate (2σ(z) - 1 on doubled
-    weights) gives nn.LSTM's output once the weights are copied over, in nn.LSTM's gate order (i, f, g, o)."""
+    """Each component is a standard 2-layer LSTM: nn.LSTM gives its output once the weights are copied
+    over in nn.LSTM's gate order (i, f, g, o)."""
     env = envs.PlayroomEnv("mixture", "chasing")
     wm = tiny_model(env, hidden=16)
     inp, _ = wm.component_inputs(torch.rand(3, 6, envs.OBS_DIM), torch.randint(0, 9, (3, 5)))  # (K, B, T, n_in)
     k, H = 2, 16
     ref = torch.nn.LSTM(inp.shape[-1], H, num_layers=2, batch_first=True)
 
-    def reorder(w):  # ours (in, 4H) in gate order (i, f, o, 2·g) -> torch's (4H, in) in order (i, f, g, o)
+    def reorder(w):  # ours (in, 4H) in gate order (i, f, o, g) -> torch's (4H, in) in order (i, f, g, o)
         i, f, o, g = w.T.chunk(4)
-        return torch.cat([i, f, g / 2, o])
+        return torch.cat([i, f, g, o])
 
     with torch.no_grad():
         for layer in range(2):
@@ -183,7 +183,6 @@ def test_component_lstm_is_torchs_lstm():
             getattr(ref, f"bias_hh_l{layer}").zero_()
         want = ref(inp[k])[0][:, -1]  # (B, H)
         assert torch.allclose(wm.lstm(inp)[k], want, atol=1e-6)
-    assert reorder(wm.w_hh[1][k]).abs().max() <= H ** -0.5 < wm.w_hh[1][k].abs().max()  # torch's init, g doubled
 
 
 def windows_of(behavior, n=8, seed=0):
