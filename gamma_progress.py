@@ -186,7 +186,7 @@ class ComponentWorldModel(nn.Module):
         return torch.cat([ck, mk, shared], -1), onehot[:, self.tau_in:].flatten(1)
 
     def lstm(self, inp):
-        """The K 2-layer LSTMs over inputs (K, B, T, n_in); returns the last step's hidden state (K, B, H)."""
+        """The K 2-layer LSTMs of Section 5 over inputs (K, B, T, n_in); returns the last step's hidden state (K, B, H)."""
         K, B, T, _ = inp.shape
         H = self.w_hh[0].shape[1]
         seq = inp
