@@ -206,8 +206,8 @@ def categorical_probs(logits: torch.Tensor, unimix: float) -> torch.Tensor:
 def sample_onehot(probs: torch.Tensor) -> torch.Tensor:
     """(..., C) probabilities -> one-hot sample with straight-through gradients (DreamerV3)."""
     u = torch.rand(*probs.shape[:-1], 1, device=probs.device)  # inverse-CDF sampling, cheaper than multinomial
-    idx = (probs.detach().cumsum(-1) < u).sum(-1).clamp(max=probs.shape[-1] - 1)  # (...)
-    onehot = F.one_hot(idx, probs.shape[-1]).to(probs.dtype)
+    idx = torch.searchsorted(probs.detach().cumsum(-1), u).clamp(max=probs.shape[-1] - 1)  # (..., 1)
+    onehot = torch.zeros_like(probs).scatter_(-1, idx, 1.0)
     return onehot + probs - probs.detach()  # value: one-hot; gradient: d probs
 
 
@@ -399,10 +399,11 @@ class RSSM(nn.Module):
         B, T = embed.shape[:2]
         state = state or self.initial(B, embed.device)
         hs, zs, post = [], [], []
+        keep = (1.0 - is_first.float()).unsqueeze(-1)  # (B, T, 1) 0 where the state and action are reset
+        action = action * keep  # (B, T, A)
         for t in range(T):  # the one unavoidable time loop
-            keep = (1.0 - is_first[:, t].float()).unsqueeze(-1)  # (B, 1)
-            prev = {"h": state["h"] * keep, "z": state["z"] * keep}
-            h = self.gru(self.inp(torch.cat([prev["z"], action[:, t] * keep], -1)), prev["h"])  # (B, deter)
+            prev = {"h": state["h"] * keep[:, t], "z": state["z"] * keep[:, t]}
+            h = self.gru(self.inp(torch.cat([prev["z"], action[:, t]], -1)), prev["h"])  # (B, deter)
             logits = self.post_net(torch.cat([h, embed[:, t]], -1))  # (B, stoch) RWM 3.1: q(z_t | h_t, x_t)
             state = {"h": h, "z": self.sample(logits)}
             hs.append(h)
@@ -633,8 +634,7 @@ def replay_lambda_returns(reward: torch.Tensor, is_terminal: torch.Tensor, is_fi
 @torch.no_grad()
 def ema_update(slow: nn.Module, fast: nn.Module, rate: float) -> None:
     """slow <- (1 - rate) slow + rate fast (DreamerV3 slow critic, rate 0.02 every update)."""
-    for ps, pf in zip(slow.parameters(), fast.parameters()):
-        ps.lerp_(pf, rate)
+    torch._foreach_lerp_(list(slow.parameters()), list(fast.parameters()), rate)
 
 
 # -- training --------------------------------------------------------------------------------------
@@ -719,10 +719,11 @@ class Agent:
         self.critic = Critic(feat, cfg.units, cfg.layers).to(device)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.retnorm = ReturnNorm(cfg.retnorm_decay).to(device)
-        # DreamerV3 optimiser settings: Adam, eps 1e-8 (model) / 1e-5 (actor, critic).
-        self.opt_wm = torch.optim.Adam(self.wm.parameters(), cfg.wm_lr, eps=1e-8)
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr, eps=1e-5)
-        self.opt_critic = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr, eps=1e-5)
+        # DreamerV3 optimiser settings: Adam, eps 1e-8 (model) / 1e-5 (actor, critic). foreach: one kernel
+        # call per op over all tensors instead of a Python loop (the same arithmetic and numbers).
+        self.opt_wm = torch.optim.Adam(self.wm.parameters(), cfg.wm_lr, eps=1e-8, foreach=True)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr, eps=1e-5, foreach=True)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr, eps=1e-5, foreach=True)
 
     def modules(self) -> dict:
         return {"wm": self.wm, "actor": self.actor, "critic": self.critic, "slow_critic": self.slow_critic,
@@ -760,7 +761,7 @@ class Agent:
         check_finite(loss, "world model")
         self.opt_wm.zero_grad(set_to_none=True)
         loss.backward()
-        nn.utils.clip_grad_norm_(self.wm.parameters(), cfg.wm_clip)
+        nn.utils.clip_grad_norm_(self.wm.parameters(), cfg.wm_clip, foreach=True)
         self.opt_wm.step()
         return stats, states
 
@@ -789,7 +790,7 @@ class Agent:
         for opt, net, loss in ((self.opt_actor, self.actor, actor_loss), (self.opt_critic, self.critic, critic_loss)):
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            nn.utils.clip_grad_norm_(net.parameters(), cfg.ac_clip)
+            nn.utils.clip_grad_norm_(net.parameters(), cfg.ac_clip, foreach=True)
             opt.step()
         ema_update(self.slow_critic, self.critic, cfg.slow_critic_rate)
         return stats

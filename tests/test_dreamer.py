@@ -65,6 +65,15 @@ def test_straight_through_sample_is_onehot_with_gradient():
     assert logits.grad.abs().sum() > 0  # straight-through: the gradient reaches the logits
 
 
+def test_sample_onehot_inverse_cdf_index(monkeypatch):
+    # CDF of (0.2, 0.5, 0.3) is (0.2, 0.7, 1.0): u in [0, 0.2] -> 0, (0.2, 0.7] -> 1, (0.7, 1) -> 2.
+    probs = torch.tensor([0.2, 0.5, 0.3]).expand(6, 3)
+    u = torch.tensor([0.05, 0.2, 0.21, 0.69, 0.71, 0.999])
+    monkeypatch.setattr(dl.torch, "rand", lambda *shape, **kw: u.reshape(shape))  # the uniform draw
+    z = dl.sample_onehot(probs)
+    assert z.argmax(-1).tolist() == [0, 0, 1, 1, 2, 2]
+
+
 # -- KL balancing with free bits (RWM Eq. 4-5) ----------------------------------------------------
 def test_free_bits_constant_below_one_nat_and_stop_gradients():
     groups, classes = 4, 8
