@@ -760,7 +760,7 @@ class Agent:
         loss, stats, states = self.wm.loss(batch, cfg.free_nats, (cfg.beta_pred, cfg.beta_dyn, cfg.beta_rep))
         check_finite(loss, "world model")
         self.opt_wm.zero_grad(set_to_none=True)
-        loss.backward()
+        backward_one_thread(loss)
         nn.utils.clip_grad_norm_(self.wm.parameters(), cfg.wm_clip, foreach=True)
         self.opt_wm.step()
         return stats, states
@@ -789,11 +789,24 @@ class Agent:
         check_finite(critic_loss, "critic")
         for opt, net, loss in ((self.opt_actor, self.actor, actor_loss), (self.opt_critic, self.critic, critic_loss)):
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            backward_one_thread(loss)
             nn.utils.clip_grad_norm_(net.parameters(), cfg.ac_clip, foreach=True)
             opt.step()
         ema_update(self.slow_critic, self.critic, cfg.slow_critic_rate)
         return stats
+
+
+def backward_one_thread(loss: torch.Tensor) -> None:
+    """loss.backward() on one torch thread, whatever --threads is. The forward ops used here give the
+    same bits on 1 or 2 threads, but LayerNorm's weight/bias gradients are summed per thread; on one
+    thread a seed's numbers do not depend on --threads, and the forward still gets the extra threads
+    (its large heads and softmaxes are most of what parallelises)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        loss.backward()
+    finally:
+        torch.set_num_threads(n)
 
 
 def check_finite(loss: torch.Tensor, name: str) -> None:

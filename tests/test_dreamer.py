@@ -1,6 +1,7 @@
 """Tests for dreamer_lite.py: the DreamerV3 pieces (symlog, two-hot, free bits, λ-returns, return
 normalisation), the world model learning on CartPole, the Dict-observation path on a fake env, and the
 run outputs (files, resume, determinism, clear errors)."""
+import copy
 import csv
 import dataclasses
 import os
@@ -342,6 +343,31 @@ def test_same_seed_same_metrics(tmp_path, monkeypatch):
     strip = lambda rows: [{k: v for k, v in r.items() if k not in dl.TIMING_FIELDS} for r in rows]
     assert strip(a) == strip(b)
     assert strip(a) != strip(c)  # and the seed matters
+
+
+def test_updates_bitwise_equal_on_one_and_two_threads():
+    """The CartPole-size update gives the same bits on 1 and 2 torch threads (forward on both threads,
+    backward on one: LayerNorm's parameter gradients would otherwise be summed per thread)."""
+    env = dl.make_env("CartPole-v1")
+    cfg = dl.Config()  # full size: tiny tensors never reach torch's parallel code paths
+    torch.manual_seed(0)
+    agent = dl.Agent(env.observation_space, 2, cfg, torch.device("cpu"))
+    B, T = cfg.batch_size, cfg.seq_len
+    batch = {"obs": {"obs": torch.randn(B, T, 4)}, "action": torch.eye(2)[torch.randint(2, (B, T))],
+             "reward": torch.ones(B, T), "is_first": (torch.rand(B, T) < 0.05).float(),
+             "is_terminal": (torch.rand(B, T) < 0.05).float()}
+    params = []
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        torch.manual_seed(1)
+        a = copy.deepcopy(agent)
+        try:
+            for _ in range(2):
+                a.update(batch)
+        finally:
+            torch.set_num_threads(1)
+        params.append([p.detach().clone() for m in (a.wm, a.actor, a.critic) for p in m.parameters()])
+    assert all(torch.equal(p, q) for p, q in zip(*params))
 
 
 def test_greedy_evaluation_logged_and_leaves_training_unchanged(tmp_path, monkeypatch):
