@@ -489,14 +489,14 @@ def test_slow_cartpole_learns_within_10k_steps(tmp_path, monkeypatch):
 # -- benchmarks (python -m pytest tests/test_dreamer.py -m bench -s) --------------------------------
 @pytest.mark.bench
 def test_bench_throughput(tmp_path, monkeypatch):
-    """Env steps/s and updates/s at the default config (train ratio, model size), one thread, CartPole."""
+    """Env steps/s and updates/s at the default config (train ratio, model size), 2 threads, CartPole."""
     monkeypatch.chdir(tmp_path)
-    cfg = dl.Config(steps=3_000, prefill=1_000, log_every=1_000, threads=1, quiet=True, plots=False, name="bench")
+    cfg = dl.Config(steps=3_000, prefill=1_000, log_every=1_000, threads=2, quiet=True, plots=False, name="bench")
     dl.train(cfg)
     rows = read_metrics(os.path.join("runs", "dreamer_lite", "bench"))[1:]  # after prefill
     sps = np.mean([float(r["sps"]) for r in rows])
     ups = np.mean([float(r["ups"]) for r in rows])
-    print(f"\ndreamer_lite CartPole-v1, 1 thread, train_ratio {cfg.train_ratio}, B {cfg.batch_size} x T {cfg.seq_len}:"
+    print(f"\ndreamer_lite CartPole-v1, 2 threads, train_ratio {cfg.train_ratio}, B {cfg.batch_size} x T {cfg.seq_len}:"
           f" {sps:.1f} env steps/s, {ups:.2f} updates/s ({1000 / ups:.0f} ms per update incl. acting)")
     assert abs(ups / sps - cfg.train_ratio / (cfg.batch_size * cfg.seq_len)) < 0.05  # the train ratio is kept
 
@@ -531,11 +531,15 @@ def test_bench_update_cost_all_starts_against_128():
 @pytest.mark.bench
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_bench_cartpole_return_450_within_50k_steps(seed, tmp_path, monkeypatch):
-    """Issue target: mean return of 20 consecutive episodes >= 450 within 50,000 env steps (about an hour
-    per seed on 2 cores)."""
+    """Issue target: mean return of 20 consecutive training episodes >= 450 within 50,000 env steps, in at
+    most 60 minutes on 2 cores; the README's run H flags (train ratio 1024, imagined continue probability)."""
     monkeypatch.chdir(tmp_path)
-    dl.train(dl.Config(env="CartPole-v1", steps=50_000, seed=seed, threads=1, quiet=True, name=f"s{seed}"))
+    cfg = dl.Config(env="CartPole-v1", steps=50_000, seed=seed, threads=2, train_ratio=1024, imag_cont="prob",
+                    target_return=450, quiet=True, plots=False, name=f"s{seed}")
+    dl.train(cfg)
     rows = read_metrics(os.path.join("runs", "dreamer_lite", f"s{seed}"))
     best = max(float(r["return_avg20"]) for r in rows if r["return_avg20"] not in ("", "nan"))
-    print(f"\nseed {seed}: best mean return over 20 episodes {best:.1f}, wall {float(rows[-1]['wall']):.0f} s")
-    assert best >= 450
+    wall = float(rows[-1]["wall"])
+    print(f"\nseed {seed}: best mean return over 20 episodes {best:.1f} at {rows[-1]['env_step']} steps, "
+          f"wall {wall / 60:.1f} min")
+    assert best >= 450 and wall <= 3600
