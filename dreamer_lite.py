@@ -10,6 +10,7 @@ losses and the actor-critic update from here; none of them reads a config or glo
   TwoHot, symlog/symexp, mlp, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
 
 Run:  python dreamer_lite.py --env CartPole-v1
+      python dreamer_lite.py --env CartPole-v1 --train_ratio 1024 --imag_cont prob --threads 2  (reaches 450)
       python dreamer_lite.py --env VoxelMine-v0 --task stone
 """
 import argparse
