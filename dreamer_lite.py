@@ -635,7 +635,7 @@ def replay_lambda_returns(reward: torch.Tensor, is_terminal: torch.Tensor, is_fi
 @torch.no_grad()
 def ema_update(slow: nn.Module, fast: nn.Module, rate: float) -> None:
     """slow <- (1 - rate) slow + rate fast (DreamerV3 slow critic, rate 0.02 every update)."""
-    torch._foreach_lerp_(list(slow.parameters()), list(fast.parameters()), rate)
+    torch._foreach_lerp_(list(slow.parameters()), list(fast.parameters()), rate)  # one call for all tensors
 
 
 # -- training --------------------------------------------------------------------------------------
@@ -798,10 +798,10 @@ class Agent:
 
 
 def backward_one_thread(loss: torch.Tensor) -> None:
-    """loss.backward() on one torch thread, whatever --threads is. The forward ops used here give the
-    same bits on 1 or 2 threads, but LayerNorm's weight/bias gradients are summed per thread; on one
-    thread a seed's numbers do not depend on --threads, and the forward still gets the extra threads
-    (its large heads and softmaxes are most of what parallelises)."""
+    """loss.backward() on one torch thread, whatever --threads is. The forward ops give the same bits on
+    1 or 2 threads (tested at the CartPole sizes), but LayerNorm's weight/bias gradients are summed per
+    thread; on one thread a seed's numbers do not depend on --threads, and the forward still gets the
+    extra threads (its large heads and softmaxes are most of what parallelises)."""
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
