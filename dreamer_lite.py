@@ -23,6 +23,7 @@ import json
 import math
 import os
 import re
+import shutil
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -43,6 +44,7 @@ class Config:
     seed: int = 0  # seeds numpy, torch and the envs
     device: str = "auto"  # auto | cpu | cuda
     threads: int = 0  # torch CPU threads (0: torch's default)
+    compile: bool = False  # torch.compile the two update losses (CPU: ~2x faster updates after a few minutes' compile)
     steps: int = 50_000  # env steps in total (summed over the parallel envs)
     num_envs: int = 1  # parallel envs through gymnasium's vector API
     prefill: int = 1_000  # env steps with uniform random actions before training starts
@@ -273,10 +275,10 @@ class Encoder(nn.Module):
             elif kind == "ids":
                 self.low[key], num = id_range(sp)
                 self.embeds[key] = nn.Embedding(num, id_embed)
-                self.nets[key] = mlp(int(np.prod(sp.shape)) * id_embed, units, units, layers - 1)
+                self.nets[key] = mlp(math.prod(sp.shape) * id_embed, units, units, layers - 1)
                 self.embed_dim += units
             else:
-                self.nets[key] = mlp(int(np.prod(sp.shape)), units, units, layers - 1)
+                self.nets[key] = mlp(math.prod(sp.shape), units, units, layers - 1)
                 self.embed_dim += units
 
     def forward(self, obs: dict) -> torch.Tensor:
@@ -290,7 +292,7 @@ class Encoder(nn.Module):
             elif kind == "ids":
                 x = self.embeds[key](x.reshape(-1, *sp.shape) - self.low[key]).flatten(1)  # (N, prod*E)
             else:
-                x = symlog(x.reshape(-1, int(np.prod(sp.shape))))  # DreamerV3: symlog inputs
+                x = symlog(x.reshape(-1, math.prod(sp.shape)))  # DreamerV3: symlog inputs
             outs.append(self.nets[key](x).reshape(*lead, -1))
         return torch.cat(outs, -1)  # (..., embed_dim)
 
@@ -319,9 +321,9 @@ class Decoder(nn.Module):
                 self.nets[key] = nn.Sequential(*mods)
             elif kind == "ids":
                 self.low[key], self.num[key] = id_range(sp)
-                self.nets[key] = mlp(feat_dim, int(np.prod(sp.shape)) * self.num[key], units, layers)
+                self.nets[key] = mlp(feat_dim, math.prod(sp.shape) * self.num[key], units, layers)
             else:
-                self.nets[key] = mlp(feat_dim, int(np.prod(sp.shape)), units, layers)
+                self.nets[key] = mlp(feat_dim, math.prod(sp.shape), units, layers)
 
     def predict(self, feat: torch.Tensor) -> dict:
         """(..., F) -> {key: prediction}: vector (..., *shape) raw values, ids (..., *shape) argmax ids,
@@ -485,7 +487,8 @@ class WorldModel(nn.Module):
 
     def loss(self, batch: dict, free_nats: float, betas: tuple) -> tuple:
         """One replay batch {obs: {key: (B, T, ...)}, action (B, T, A) previous actions, reward (B, T),
-        is_first (B, T), is_terminal (B, T)} -> (scalar loss, {name: float}, posterior states)."""
+        is_first (B, T), is_terminal (B, T)} -> (scalar loss, {name: detached scalar tensor}, posterior
+        states). The stats stay tensors (no .item()), so a torch.compile'd loss is one graph."""
         embed = self.encoder(batch["obs"])  # (B, T, E)
         states, post, prior = self.rssm.observe(embed, batch["action"], batch["is_first"])
         feat = self.rssm.feat(states)  # (B, T, F)
@@ -499,7 +502,7 @@ class WorldModel(nn.Module):
         loss = (b_pred * l_pred + b_dyn * l_dyn + b_rep * l_rep).mean()  # RWM Eq. 2, mean over (B, T)
         parts = {"wm": loss, "dec": l_dec.mean(), "rew": l_rew.mean(), "con": l_con.mean(),
                  "dyn": l_dyn.mean(), "rep": l_rep.mean()}
-        return loss, {k: v.item() for k, v in parts.items()}, {k: v.detach() for k, v in states.items()}
+        return loss, {k: v.detach() for k, v in parts.items()}, {k: v.detach() for k, v in states.items()}
 
     @torch.no_grad()
     def imagine(self, start: dict, policy: Callable, horizon: int, cont_mode: bool = True) -> tuple:
@@ -596,7 +599,7 @@ def actor_critic_losses(feat: torch.Tensor, logp: torch.Tensor, entropy: torch.T
 
     feat (H + 1, N, F) imagined features s_0..s_H; logp, entropy (H, N) log π(a_t|s_t) and H[π(.|s_t)]
     with gradients into the actor; reward, cont (H, N) predicted r_1..r_H and c_1..c_H. Updates
-    retnorm. Returns (actor loss, critic loss, {name: float})."""
+    retnorm. Returns (actor loss, critic loss, {name: detached scalar tensor})."""
     feat = feat.detach()
     logits = critic(feat)  # (H + 1, N, K), one forward serves the targets and the loss
     tw = critic.twohot
@@ -612,8 +615,8 @@ def actor_critic_losses(feat: torch.Tensor, logp: torch.Tensor, entropy: torch.T
     actor_loss = -(weight * (logp * adv + eta * entropy)).mean()
     # DreamerV3 critic: two-hot CE to the λ-return, plus a regulariser towards the slow (EMA) critic.
     critic_loss = (weight * (tw.loss(logits[:-1], ret) + slow_reg * tw.loss(logits[:-1], slow_target))).mean()
-    stats = {"actor": actor_loss.item(), "critic": critic_loss.item(), "entropy": entropy.mean().item(),
-             "ret": ret.mean().item(), "ret_scale": retnorm.scale().item()}
+    stats = {"actor": actor_loss.detach(), "critic": critic_loss.detach(), "entropy": entropy.detach().mean(),
+             "ret": ret.mean(), "ret_scale": retnorm.scale()}
     return actor_loss, critic_loss, stats
 
 
@@ -725,6 +728,11 @@ class Agent:
         self.opt_wm = torch.optim.Adam(self.wm.parameters(), cfg.wm_lr, eps=1e-8, foreach=True)
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr, eps=1e-5, foreach=True)
         self.opt_critic = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr, eps=1e-5, foreach=True)
+        # --compile: each loss's forward and backward become fused C++ kernels; fallback_random keeps
+        # eager's random stream, so the compiled update computes the eager numbers up to float rounding.
+        opts = {"fallback_random": True}
+        self.wm_loss = torch.compile(self.wm.loss, options=opts) if cfg.compile else self.wm.loss
+        self.ac_losses = torch.compile(self.imagined_losses, options=opts) if cfg.compile else self.imagined_losses
 
     def modules(self) -> dict:
         return {"wm": self.wm, "actor": self.actor, "critic": self.critic, "slow_critic": self.slow_critic,
@@ -753,12 +761,13 @@ class Agent:
         if self.cfg.imag_starts:  # our CPU saving: a random subset of the starts (DreamerV3 uses all)
             keep = torch.randperm(len(start["h"]), device=self.device)[:self.cfg.imag_starts]
             start = {k: v[keep] for k, v in start.items()}
-        return {**stats, **self.update_actor_critic(start, (states, batch) if self.cfg.repval else None)}
+        stats.update(self.update_actor_critic(start, (states, batch) if self.cfg.repval else None))
+        return {k: float(v) for k, v in stats.items()}
 
     def update_world_model(self, batch: dict) -> tuple:
         """One gradient step on RWM Eq. 2. -> ({name: float}, detached posterior states (B, T, ...))."""
         cfg = self.cfg
-        loss, stats, states = self.wm.loss(batch, cfg.free_nats, (cfg.beta_pred, cfg.beta_dyn, cfg.beta_rep))
+        loss, stats, states = self.wm_loss(batch, cfg.free_nats, (cfg.beta_pred, cfg.beta_dyn, cfg.beta_rep))
         check_finite(loss, "world model")
         self.opt_wm.zero_grad(set_to_none=True)
         backward_one_thread(loss)
@@ -770,6 +779,22 @@ class Agent:
         """Imagine H steps from `start` with the actor, then one actor and one critic step and the slow
         critic's EMA. The actor only needs sample(feat) and logp_entropy(feat, action). replay: optional
         (posterior states (B, T, ...), batch) for the replayed-return critic loss (cfg.repval). -> {name: float}."""
+        cfg = self.cfg
+        actor_loss, critic_loss, stats = self.ac_losses(start, replay)
+        check_finite(actor_loss, "actor")
+        check_finite(critic_loss, "critic")
+        for opt in (self.opt_actor, self.opt_critic):
+            opt.zero_grad(set_to_none=True)
+        backward_one_thread(actor_loss + critic_loss)  # disjoint parameters: each gets its own loss's gradient
+        for opt, net in ((self.opt_actor, self.actor), (self.opt_critic, self.critic)):
+            nn.utils.clip_grad_norm_(net.parameters(), cfg.ac_clip, foreach=True)
+            opt.step()
+        ema_update(self.slow_critic, self.critic, cfg.slow_critic_rate)
+        return stats
+
+    def imagined_losses(self, start: dict, replay: tuple = None) -> tuple:
+        """The forward half of `update_actor_critic`: imagination from `start`, then the actor and critic
+        losses (plus the replayed-return critic term if `replay`). -> (actor loss, critic loss, {name: tensor})."""
         cfg = self.cfg
         feat, action, reward, cont = self.wm.imagine(start, self.actor.sample, cfg.horizon,
                                                      cfg.imag_cont == "mode")  # (H+1, N, F), ...
@@ -785,16 +810,8 @@ class Agent:
                                                   self.critic.twohot.mean(logits), cfg.gamma, cfg.lam)
             repval = (mask * self.critic.twohot.loss(logits[:, :-1], ret)).sum() / mask.sum().clamp(min=1)
             critic_loss = critic_loss + cfg.repval * repval
-            stats["repval"] = repval.item()
-        check_finite(actor_loss, "actor")
-        check_finite(critic_loss, "critic")
-        for opt, net, loss in ((self.opt_actor, self.actor, actor_loss), (self.opt_critic, self.critic, critic_loss)):
-            opt.zero_grad(set_to_none=True)
-            backward_one_thread(loss)
-            nn.utils.clip_grad_norm_(net.parameters(), cfg.ac_clip, foreach=True)
-            opt.step()
-        ema_update(self.slow_critic, self.critic, cfg.slow_critic_rate)
-        return stats
+            stats["repval"] = repval.detach()
+        return actor_loss, critic_loss, stats
 
 
 def backward_one_thread(loss: torch.Tensor) -> None:
@@ -853,6 +870,8 @@ def validate(cfg: Config) -> None:
     if cfg.prefill < cfg.seq_len * cfg.num_envs:
         raise ValueError(f"prefill ({cfg.prefill}) must cover one sequence per env (seq_len * num_envs = "
                          f"{cfg.seq_len * cfg.num_envs}) so that the first update has data")
+    if cfg.compile and not any(shutil.which(c) for c in ("g++", "clang++", "c++")):
+        raise ValueError("--compile needs a C++ compiler (g++ or clang++): torch inductor builds CPU kernels with it")
     if cfg.imag_cont not in ("mode", "prob"):
         raise ValueError(f"imag_cont must be mode or prob, got {cfg.imag_cont!r}")
     if cfg.ladder_episodes and not cfg.env.startswith("VoxelMine"):
@@ -1136,7 +1155,7 @@ def plot_open_loop(agent: Agent, cfg: Config, png_path: str, max_len: int = 100)
     for key, sp in space_dict(agent.obs_space).items():
         kind = obs_kind(sp)
         if kind == "vector":
-            panels += [(key, kind, i) for i in range(min(8, int(np.prod(sp.shape))))]
+            panels += [(key, kind, i) for i in range(min(8, math.prod(sp.shape)))]
         else:
             panels.append((key, kind, 0))
     fig, axes = plt.subplots(len(panels), 1, figsize=(7, 1.8 * len(panels)), squeeze=False)

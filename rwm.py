@@ -1251,7 +1251,7 @@ def update(hl, opts, batch, cfg):
     _step(opts["actor"], a_loss, hl.actor.parameters(), 100.0)
     _step(opts["critic"], c_loss, hl.critic.parameters(), 100.0)
     dreamer_lite.ema_update(hl.slow_critic, hl.critic, 0.02)
-    return {**stats, **ac}
+    return {k: float(v) for k, v in {**stats, **ac}.items()}
 
 
 METRIC_FIELDS = ("episode", "env_step", "hl_step", "updates", "return", "length", "died", "materials",
