@@ -10,7 +10,7 @@ losses and the actor-critic update from here; none of them reads a config or glo
   TwoHot, symlog/symexp, mlp, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
 
 Run:  python dreamer_lite.py --env CartPole-v1
-      python dreamer_lite.py --env CartPole-v1 --train_ratio 1024 --imag_cont prob --threads 2  (reaches 450)
+      python dreamer_lite.py --env CartPole-v1 --train_ratio 1024 --imag_cont prob --compile --threads 1  (reaches 450)
       python dreamer_lite.py --env VoxelMine-v0 --task stone
 """
 import argparse
@@ -44,7 +44,7 @@ class Config:
     seed: int = 0  # seeds numpy, torch and the envs
     device: str = "auto"  # auto | cpu | cuda
     threads: int = 0  # torch CPU threads (0: torch's default)
-    compile: bool = False  # torch.compile the two update losses (CPU: ~2x faster updates after a few minutes' compile)
+    compile: bool = False  # torch.compile the update losses (CartPole: ~1.5x faster updates after a ~3-min compile)
     steps: int = 50_000  # env steps in total (summed over the parallel envs)
     num_envs: int = 1  # parallel envs through gymnasium's vector API
     prefill: int = 1_000  # env steps with uniform random actions before training starts

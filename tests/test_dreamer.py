@@ -5,6 +5,7 @@ import copy
 import csv
 import dataclasses
 import os
+import shutil
 import time
 
 import gymnasium as gym
@@ -370,6 +371,30 @@ def test_updates_bitwise_equal_on_one_and_two_threads():
     assert all(torch.equal(p, q) for p, q in zip(*params))
 
 
+@pytest.mark.skipif(not any(shutil.which(c) for c in ("g++", "clang++", "c++")), reason="needs a C++ compiler")
+def test_compiled_update_matches_eager():
+    """--compile computes the eager update: same random draws (fallback_random), so after two updates the
+    losses and every parameter agree up to float rounding (a mis-wired compiled loss would not)."""
+    env = dl.make_env("CartPole-v1")
+    B, T = 4, 8
+    torch.manual_seed(2)
+    batch = {"obs": {"obs": torch.randn(B, T, 4)}, "action": torch.eye(2)[torch.randint(2, (B, T))],
+             "reward": torch.ones(B, T), "is_first": (torch.rand(B, T) < 0.1).float(),
+             "is_terminal": (torch.rand(B, T) < 0.1).float()}
+    stats, params = [], []
+    for compiled in (False, True):
+        torch.manual_seed(0)
+        agent = dl.Agent(env.observation_space, 2, tiny(compile=compiled, imag_starts=16), torch.device("cpu"))
+        init = [p.detach().clone() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters()]
+        torch.manual_seed(1)
+        stats.append([agent.update(batch) for _ in range(2)])
+        params.append([p.detach().clone() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters()])
+    for eager, comp in zip(*stats):
+        assert eager.keys() == comp.keys()
+        assert all(abs(eager[k] - comp[k]) <= 1e-4 * (1 + abs(eager[k])) for k in eager), (eager, comp)
+    assert all(torch.allclose(p, q, rtol=1e-4, atol=1e-6) for p, q in zip(*params))
+    assert max((p - q).abs().max() for p, q in zip(params[0], init)) > 1e-4  # and the updates moved them
+
 def test_greedy_evaluation_logged_and_leaves_training_unchanged(tmp_path, monkeypatch):
     """eval_return appears on evaluation rows only, is reproducible, and evaluating (on a fork of the
     RNG, on env seeds of its own) does not change any training column."""
@@ -532,10 +557,11 @@ def test_bench_update_cost_all_starts_against_128():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_bench_cartpole_return_450_within_50k_steps(seed, tmp_path, monkeypatch):
     """Issue target: mean return of 20 consecutive training episodes >= 450 within 50,000 env steps, in at
-    most 60 minutes on 2 cores; the README's run H flags (train ratio 1024, imagined continue probability)."""
+    most 60 minutes on 2 cores; the README's run J flags (run H's train ratio 1024 and imagined continue
+    probability, with --compile, one torch thread)."""
     monkeypatch.chdir(tmp_path)
-    cfg = dl.Config(env="CartPole-v1", steps=50_000, seed=seed, threads=2, train_ratio=1024, imag_cont="prob",
-                    target_return=450, quiet=True, plots=False, name=f"s{seed}")
+    cfg = dl.Config(env="CartPole-v1", steps=50_000, seed=seed, threads=1, train_ratio=1024, imag_cont="prob",
+                    compile=True, target_return=450, quiet=True, plots=False, name=f"s{seed}")
     dl.train(cfg)
     rows = read_metrics(os.path.join("runs", "dreamer_lite", f"s{seed}"))
     best = max(float(r["return_avg20"]) for r in rows if r["return_avg20"] not in ("", "nan"))
