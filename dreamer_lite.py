@@ -765,7 +765,7 @@ class Agent:
         return {k: float(v) for k, v in stats.items()}
 
     def update_world_model(self, batch: dict) -> tuple:
-        """One gradient step on RWM Eq. 2. -> ({name: float}, detached posterior states (B, T, ...))."""
+        """One gradient step on RWM Eq. 2. -> ({name: scalar tensor}, detached posterior states (B, T, ...))."""
         cfg = self.cfg
         loss, stats, states = self.wm_loss(batch, cfg.free_nats, (cfg.beta_pred, cfg.beta_dyn, cfg.beta_rep))
         check_finite(loss, "world model")
@@ -776,9 +776,9 @@ class Agent:
         return stats, states
 
     def update_actor_critic(self, start: dict, replay: tuple = None) -> dict:
-        """Imagine H steps from `start` with the actor, then one actor and one critic step and the slow
-        critic's EMA. The actor only needs sample(feat) and logp_entropy(feat, action). replay: optional
-        (posterior states (B, T, ...), batch) for the replayed-return critic loss (cfg.repval). -> {name: float}."""
+        """Imagine H steps from `start` with the actor (`imagined_losses`), then one actor and one critic
+        step and the slow critic's EMA. replay: optional (posterior states (B, T, ...), batch) for the
+        replayed-return critic loss (cfg.repval). -> {name: scalar tensor}."""
         cfg = self.cfg
         actor_loss, critic_loss, stats = self.ac_losses(start, replay)
         check_finite(actor_loss, "actor")
@@ -793,8 +793,9 @@ class Agent:
         return stats
 
     def imagined_losses(self, start: dict, replay: tuple = None) -> tuple:
-        """The forward half of `update_actor_critic`: imagination from `start`, then the actor and critic
-        losses (plus the replayed-return critic term if `replay`). -> (actor loss, critic loss, {name: tensor})."""
+        """The forward half of `update_actor_critic`: imagination from `start` ({'h': (N, deter), 'z': (N, stoch)}),
+        then the actor and critic losses (plus the replayed-return critic term if `replay`). The actor only
+        needs sample(feat) and logp_entropy(feat, action). -> (actor loss, critic loss, {name: scalar tensor})."""
         cfg = self.cfg
         feat, action, reward, cont = self.wm.imagine(start, self.actor.sample, cfg.horizon,
                                                      cfg.imag_cont == "mode")  # (H+1, N, F), ...
