@@ -10,7 +10,7 @@ losses and the actor-critic update from here; none of them reads a config or glo
   TwoHot, symlog/symexp, mlp, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
 
 Run:  python dreamer_lite.py --env CartPole-v1
-      python dreamer_lite.py --env CartPole-v1 --train_ratio 1024 --imag_cont prob --compile --threads 1  (reaches 450)
+      python dreamer_lite.py --env CartPole-v1 --train_ratio 1024 --imag_cont prob --compile --threads 2  (reaches 450)
       python dreamer_lite.py --env VoxelMine-v0 --task stone
 """
 import argparse
@@ -44,7 +44,7 @@ class Config:
     seed: int = 0  # seeds numpy, torch and the envs
     device: str = "auto"  # auto | cpu | cuda
     threads: int = 0  # torch CPU threads (0: torch's default)
-    compile: bool = False  # torch.compile the update losses (CartPole: ~1.5x faster updates after a ~3-min compile)
+    compile: bool = False  # torch.compile the update losses (CartPole: ~1.7x faster updates after a 2-3 min compile)
     steps: int = 50_000  # env steps in total (summed over the parallel envs)
     num_envs: int = 1  # parallel envs through gymnasium's vector API
     prefill: int = 1_000  # env steps with uniform random actions before training starts
@@ -729,8 +729,9 @@ class Agent:
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr, eps=1e-5, foreach=True)
         self.opt_critic = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr, eps=1e-5, foreach=True)
         # --compile: each loss's forward and backward become fused C++ kernels; fallback_random keeps
-        # eager's random stream, so the compiled update computes the eager numbers up to float rounding.
-        opts = {"fallback_random": True}
+        # eager's random stream, so the compiled update computes the eager numbers up to float rounding;
+        # cpp_wrapper calls the kernels from C++ instead of Python (the same numbers, ~15% cheaper here).
+        opts = {"fallback_random": True, "cpp_wrapper": True}
         self.wm_loss = torch.compile(self.wm.loss, options=opts) if cfg.compile else self.wm.loss
         self.ac_losses = torch.compile(self.imagined_losses, options=opts) if cfg.compile else self.imagined_losses
 

@@ -557,10 +557,10 @@ def test_bench_update_cost_all_starts_against_128():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_bench_cartpole_return_450_within_50k_steps(seed, tmp_path, monkeypatch):
     """Issue target: mean return of 20 consecutive training episodes >= 450 within 50,000 env steps, in at
-    most 60 minutes on 2 cores; the README's run J flags (run H's train ratio 1024 and imagined continue
-    probability, with --compile, one torch thread)."""
+    most 60 minutes on 2 cores; the README's run K flags (run H's train ratio 1024 and imagined continue
+    probability, with --compile; each seed alone on the two cores)."""
     monkeypatch.chdir(tmp_path)
-    cfg = dl.Config(env="CartPole-v1", steps=50_000, seed=seed, threads=1, train_ratio=1024, imag_cont="prob",
+    cfg = dl.Config(env="CartPole-v1", steps=50_000, seed=seed, threads=2, train_ratio=1024, imag_cont="prob",
                     compile=True, target_return=450, quiet=True, plots=False, name=f"s{seed}")
     dl.train(cfg)
     rows = read_metrics(os.path.join("runs", "dreamer_lite", f"s{seed}"))
