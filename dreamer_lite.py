@@ -976,7 +976,8 @@ def train(cfg: Config) -> dict:
                 checkpoint()
                 last_ckpt = step
             if cfg.target_return and len(recent) == 20 and np.mean(recent) >= cfg.target_return:
-                log_row(csv_path, window, step, updates, episodes, t_start, last_return, recent)
+                if last_log != step:  # the stopping step gets one row, not a second empty one
+                    log_row(csv_path, window, step, updates, episodes, t_start, last_return, recent)
                 break
     except FloatingPointError as e:  # keep the last good checkpoint, name the step
         raise FloatingPointError(f"NaN/inf at env step {step}, update {updates}: {e}; "

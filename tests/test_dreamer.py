@@ -451,6 +451,15 @@ def test_target_return_stops_the_run_early(tmp_path, monkeypatch):
     assert int(read_metrics(out["run_dir"])[-1]["env_step"]) == out["env_steps"]  # the last row is logged
 
 
+def test_target_return_logs_the_stopping_step_once(tmp_path, monkeypatch):
+    """With a row at every step, the step that meets the target is a log step: it must not get a second,
+    empty row (a repeated env_step in metrics.csv)."""
+    monkeypatch.chdir(tmp_path)
+    out = dl.train(tiny(steps=5_000, target_return=8.0, train_ratio=4, log_every=1, name="once", plots=False))
+    steps = [int(r["env_step"]) for r in read_metrics(out["run_dir"])]
+    assert steps[-1] == out["env_steps"] and len(steps) == len(set(steps))
+
+
 def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch):
     """ladder_table drives the agent through envs.evaluate (reset/act on single observations) and
     writes RWM Table 1: per task SR, SL, SVR over the episodes, reproducibly."""
