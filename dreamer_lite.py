@@ -44,7 +44,7 @@ class Config:
     seed: int = 0  # seeds numpy, torch and the envs
     device: str = "auto"  # auto | cpu | cuda
     threads: int = 0  # torch CPU threads (0: torch's default)
-    compile: bool = False  # torch.compile the update losses (CartPole: ~1.7x faster updates after a 2-3 min compile)
+    compile: bool = False  # torch.compile the update losses (CartPole: ~1.7x faster updates; first compile ~13 min, cached after: ~2 min)
     steps: int = 50_000  # env steps in total (summed over the parallel envs)
     num_envs: int = 1  # parallel envs through gymnasium's vector API
     prefill: int = 1_000  # env steps with uniform random actions before training starts
