@@ -44,7 +44,7 @@ class Config:
     seed: int = 0  # seeds numpy, torch and the envs
     device: str = "auto"  # auto | cpu | cuda
     threads: int = 0  # torch CPU threads (0: torch's default)
-    compile: bool = False  # torch.compile the update losses (CartPole: ~1.8x the updates/s, README runs H vs K; first compile ~3.5 min, cached: ~2 min)
+    compile: bool = False  # torch.compile the update losses (README H vs K: ~1.8x the updates/s; L: ~3 min to compile cold)
     steps: int = 50_000  # env steps in total (summed over the parallel envs)
     num_envs: int = 1  # parallel envs through gymnasium's vector API
     prefill: int = 1_000  # env steps with uniform random actions before training starts
@@ -731,7 +731,8 @@ class Agent:
         # --compile: each loss's forward and backward become fused C++ kernels; fallback_random keeps
         # eager's random stream, so the compiled update computes the eager numbers up to float rounding;
         # cpp_wrapper calls the kernels from C++ instead of Python (the same numbers; README run K vs J);
-        # build_separate compiles that wrapper apart from the kernels, at a low -O (cold compile ~13 -> ~3 min).
+        # build_separate compiles that wrapper at -O1 apart from the -O3 kernels (the same numbers; a short cold
+        # compile, README run L).
         opts = {"fallback_random": True, "cpp_wrapper": True, "cpp_wrapper_build_separate": True}
         self.wm_loss = torch.compile(self.wm.loss, options=opts) if cfg.compile else self.wm.loss
         self.ac_losses = torch.compile(self.imagined_losses, options=opts) if cfg.compile else self.imagined_losses
