@@ -1,0 +1,142 @@
+"""The README stays a guide: short enough to read, every flag its commands use exists, no path
+outside the repository. Each check is a small function on text, tested on the real files and on a
+hand-made bad case, so that it can fail."""
+import functools
+import os
+import re
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
+MAX_CHARS = 25_000
+OUTSIDE = ".." + "/shared"  # written in two pieces so that this file does not contain it
+BINARY_SUFFIXES = {".png", ".gif", ".jpg", ".jpeg", ".pt", ".npy", ".npz", ".pdf"}
+
+
+def readme_text():
+    return README.read_text(encoding="utf-8")
+
+
+# -- (a) size --------------------------------------------------------------------------------------
+
+
+def within_limit(text, limit=MAX_CHARS):
+    return len(text) <= limit
+
+
+def test_readme_is_at_most_25000_characters():
+    text = readme_text()
+    assert within_limit(text), f"README.md has {len(text):,} characters, more than {MAX_CHARS:,}"
+    assert not within_limit("x" * (MAX_CHARS + 1))
+
+
+# -- (b) every flag of a README command exists -------------------------------------------------------
+
+
+def command_snippets(text):
+    """Command text from a markdown document: each line of a fenced block (continuation lines
+    joined, `# comments` dropped) and each inline code span outside the fences."""
+    snippets, prose, in_fence = [], [], False
+    for line in text.splitlines():
+        if line.lstrip().startswith("```"):
+            in_fence = not in_fence
+        elif in_fence:
+            snippets.append(re.split(r"(?:^|\s)#", line, maxsplit=1)[0])
+        else:
+            prose.append(line)
+    joined = []
+    for s in snippets:  # bash line continuations
+        if joined and joined[-1].rstrip().endswith("\\"):
+            joined[-1] = joined[-1].rstrip()[:-1] + " " + s
+        else:
+            joined.append(s)
+    inline = [" ".join(m.split()) for m in re.findall(r"`([^`]+)`", "\n".join(prose))]
+    return joined + inline
+
+
+def script_calls(snippet, root=ROOT):
+    """(script, subcommand or None, flags) for every `python <script>.py ...` of a repo script in
+    one snippet; a command ends at &&, ||, ; or a pipe."""
+    calls = []
+    for part in re.split(r"&&|\|\||;|\s\|\s", snippet):
+        m = re.search(r"(?:^|\s)python3?\s+([\w-]+\.py)\b(.*)", part)
+        if not m or not (root / m.group(1)).is_file():
+            continue
+        tokens = m.group(2).split()
+        sub = tokens[0] if tokens and re.fullmatch(r"[a-z][a-z_]*", tokens[0]) else None
+        flags = sorted({t.split("=", 1)[0] for t in tokens if re.match(r"--[A-Za-z0-9]", t)})
+        calls.append((m.group(1), sub, flags))
+    return calls
+
+
+@functools.lru_cache(maxsize=None)
+def help_text(script, sub=None):
+    """`python <script> [sub] --help`, run once per (script, sub) for the whole session."""
+    cmd = [sys.executable, script] + ([sub] if sub else []) + ["--help"]
+    env = dict(os.environ, COLUMNS="200", OMP_NUM_THREADS="1")
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 0, f"{' '.join(cmd[1:])} failed (rc {r.returncode}):\n{r.stderr[-2000:]}"
+    return r.stdout
+
+
+def unknown_flags(text, helper=help_text):
+    """'script [sub] --flag' for every flag of a README command that the script's help lacks."""
+    calls = [c for s in command_snippets(text) for c in script_calls(s)]
+    with ThreadPoolExecutor(max_workers=4) as pool:  # warm the cache in parallel: torch imports are slow
+        list(pool.map(lambda key: helper(*key), sorted({(script, sub) for script, sub, _ in calls},
+                                                       key=lambda k: (k[0], k[1] or ""))))
+    missing = []
+    for script, sub, flags in calls:
+        h = helper(script, sub)
+        missing += [f"{script}{' ' + sub if sub else ''} {f}" for f in flags
+                    if not re.search(r"(?<![\w-])" + re.escape(f) + r"(?![\w-])", h)]
+    return sorted(set(missing))
+
+
+def test_readme_command_flags_exist():
+    text = readme_text()
+    calls = [c for s in command_snippets(text) for c in script_calls(s)]
+    scripts = {script for script, _, _ in calls}
+    assert {"envs.py", "gamma_progress.py", "baselines.py", "dreamer_lite.py", "rwm.py"} <= scripts, scripts
+    assert ("rwm.py", "table", []) in calls and any(c[:2] == ("baselines.py", "compare") for c in calls)
+    assert unknown_flags(text) == []
+    bad = ("```bash\npython rwm.py --chooser greedy --no-such-flag  # --not-this-one: a comment\n```\n"
+           "and inline `python baselines.py compare --quick --made-up=3`, `python envs.py voxelmine --bench`\n")
+    assert unknown_flags(bad) == ["baselines.py compare --made-up", "rwm.py --no-such-flag"]
+
+
+# -- (c) no path outside the repository ------------------------------------------------------------
+
+
+def tracked_files(root=ROOT):
+    try:
+        out = subprocess.run(["git", "ls-files", "-z"], cwd=root, capture_output=True, check=True).stdout
+        return [root / p for p in out.decode().split("\0") if p]
+    except (OSError, subprocess.CalledProcessError):  # no git: every file but hidden folders and runs/
+        paths = []
+        for d, dirs, files in os.walk(root):
+            dirs[:] = [x for x in dirs if not x.startswith(".") and x not in ("runs", "__pycache__")]
+            paths += [Path(d) / f for f in files]
+        return paths
+
+
+def files_containing(needle, paths):
+    hits = []
+    for p in paths:
+        if p.suffix.lower() in BINARY_SUFFIXES or not p.is_file():
+            continue
+        data = p.read_bytes()
+        if b"\0" not in data[:8192] and needle.encode() in data:
+            hits.append(p)
+    return hits
+
+
+def test_no_tracked_file_names_a_path_outside_the_repo(tmp_path):
+    hits = files_containing(OUTSIDE, tracked_files())
+    assert hits == [], f"{OUTSIDE} in: {', '.join(str(p.relative_to(ROOT)) for p in hits)}"
+    (tmp_path / "bad.md").write_text(f"see {OUTSIDE}/papers", encoding="utf-8")
+    (tmp_path / "fig.png").write_bytes(OUTSIDE.encode())
+    assert files_containing(OUTSIDE, sorted(tmp_path.iterdir())) == [tmp_path / "bad.md"]
