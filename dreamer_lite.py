@@ -226,11 +226,14 @@ def categorical_probs(logits: torch.Tensor, unimix: float) -> torch.Tensor:
     return (1 - unimix) * probs + unimix / logits.shape[-1]
 
 
-def sample_onehot(probs: torch.Tensor) -> torch.Tensor:
-    """(..., C) probabilities -> one-hot sample with straight-through gradients (DreamerV3)."""
-    u = torch.rand(*probs.shape[:-1], 1, device=probs.device)  # inverse-CDF sampling, cheaper than multinomial
-    idx = torch.searchsorted(probs.detach().cumsum(-1), u).clamp(max=probs.shape[-1] - 1)  # (..., 1)
+def sample_onehot(probs: torch.Tensor, u: torch.Tensor = None) -> torch.Tensor:
+    """(..., C) probabilities -> one-hot sample with straight-through gradients (DreamerV3).
+    u: optional (..., 1) uniform draws (the ones this call would make itself, drawn earlier in one call)."""
+    u = torch.rand(*probs.shape[:-1], 1, device=probs.device) if u is None else u  # inverse-CDF sampling
+    idx = torch.searchsorted(probs.detach().cumsum(-1), u).clamp_(max=probs.shape[-1] - 1)  # (..., 1)
     onehot = torch.zeros_like(probs).scatter_(-1, idx, 1.0)
+    if not (torch.is_grad_enabled() and probs.requires_grad):
+        return onehot  # no gradient wanted (imagination, acting): the straight-through terms would cancel
     return onehot + probs - probs.detach()  # value: one-hot; gradient: d probs
 
 
@@ -309,8 +312,12 @@ class Encoder(nn.Module):
             kind = obs_kind(sp)
             if kind == "image":
                 x = x.reshape(-1, *sp.shape).permute(0, 3, 1, 2) / 255.0 - 0.5  # (N, C, H, W)
-            elif kind == "ids":
-                x = self.embeds[key](x.reshape(-1, *sp.shape) - self.low[key]).flatten(1)  # (N, prod*E)
+            elif kind == "ids":  # an embedding lookup written as one-hot @ table: the same values, and a
+                # backward that is one matmul instead of embedding's index sort (the slow part on CPU)
+                ids = (x.reshape(-1, math.prod(sp.shape)) - self.low[key]).unsqueeze(-1)  # (N, cells, 1)
+                table = self.embeds[key].weight  # (num_ids, E)
+                onehot = torch.zeros(*ids.shape[:2], len(table), device=x.device).scatter_(-1, ids, 1.0)
+                x = (onehot @ table).flatten(1)  # (N, cells * E)
             else:
                 x = symlog(x.reshape(-1, math.prod(sp.shape)))  # DreamerV3: symlog inputs
             outs.append(self.nets[key](x).reshape(*lead, -1))
@@ -400,10 +407,11 @@ class RSSM(nn.Module):
         """Zero state for n sequences (DreamerV3 learns it; zeros is the common simpler choice)."""
         return {"h": torch.zeros(n, self.deter, device=device), "z": torch.zeros(n, self.stoch, device=device)}
 
-    def sample(self, logits: torch.Tensor) -> torch.Tensor:
-        """(N, groups * classes) logits -> (N, groups * classes) straight-through one-hot sample."""
+    def sample(self, logits: torch.Tensor, u: torch.Tensor = None) -> torch.Tensor:
+        """(N, groups * classes) logits -> (N, groups * classes) straight-through one-hot sample.
+        u: optional (N, groups, 1) uniform draws (sample_onehot)."""
         probs = categorical_probs(logits.reshape(-1, self.groups, self.classes), self.unimix)
-        return sample_onehot(probs).reshape(logits.shape)
+        return sample_onehot(probs, u).reshape(logits.shape)
 
     def img_step(self, state: dict, action: torch.Tensor) -> tuple:
         """Prior step: (state at t-1, (N, A) a_{t-1}) -> (state at t with z ~ p(z|h), prior logits)."""
@@ -412,32 +420,47 @@ class RSSM(nn.Module):
         return {"h": h, "z": self.sample(logits)}, logits
 
     def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
-                state: dict = None) -> tuple:
+                state: dict = None, prior: bool = True) -> tuple:
         """Posterior roll over a sequence.
 
         embed (B, T, E) embeddings of x_t; action (B, T, A) the action a_{t-1} that led to x_t;
         is_first (B, T) 1 where an episode starts (the state and previous action are reset there).
         Returns (states {'h': (B, T, deter), 'z': (B, T, stoch)}, post logits (B, T, stoch),
-        prior logits (B, T, stoch)). The prior is evaluated on all h_t at once after the loop."""
+        prior logits (B, T, stoch), or None with prior=False, as acting needs no prior).
+
+        The same steps as img_step plus the posterior, with every part that does not depend on the
+        recurrence taken out of the time loop (few, larger ops; the same sums up to float rounding):
+        the action half of the input layer and the embedding half of the posterior's first layer are
+        computed for all T at once, the prior logits after the loop, and the uniform draws of the T
+        samples in one call (the same numbers as T calls)."""
         B, T = embed.shape[:2]
         state = state or self.initial(B, embed.device)
-        hs, zs, post = [], [], []
         keep = (1.0 - is_first.float()).unsqueeze(-1)  # (B, T, 1) 0 where the state and action are reset
-        action = action * keep  # (B, T, A)
+        resets = is_first.bool().any(0).tolist()  # T flags: does any sequence start at t
+        inp, post1 = self.inp[0], self.post_net[0]  # Linear(stoch + A, U), Linear(deter + E, U)
+        w_z, w_h = inp.weight[:, :self.stoch].t(), post1.weight[:, :self.deter].t()  # (stoch, U), (deter, U)
+        a_in = F.linear(action * keep, inp.weight[:, self.stoch:], inp.bias).unbind(1)  # T x (B, U)
+        e_post = F.linear(embed, post1.weight[:, self.deter:], post1.bias).unbind(1)  # T x (B, U)
+        noise = torch.rand(T, B, self.groups, 1, device=embed.device).unbind(0)  # T x (B, groups, 1)
+        inp_norm, inp_act = self.inp[1:]  # LayerNorm, SiLU
+        post_norm, post_act, post_out = self.post_net[1:]  # LayerNorm, SiLU, Linear
+        h, z, hs, zs, post = state["h"], state["z"], [], [], []
         for t in range(T):  # the one unavoidable time loop
-            prev = {"h": state["h"] * keep[:, t], "z": state["z"] * keep[:, t]}
-            h = self.gru(self.inp(torch.cat([prev["z"], action[:, t]], -1)), prev["h"])  # (B, deter)
-            logits = self.post_net(torch.cat([h, embed[:, t]], -1))  # (B, stoch) RWM 3.1: q(z_t | h_t, x_t)
-            state = {"h": h, "z": self.sample(logits)}
+            if resets[t]:
+                h, z = h * keep[:, t], z * keep[:, t]
+            x = inp_act(inp_norm(torch.addmm(a_in[t], z, w_z)))  # (B, U) SiLU(LN(W [z, a] + b))
+            h = self.gru(x, h)  # (B, deter) RWM 3.1: h_t = f(h_{t-1}, z_{t-1}, a_{t-1})
+            logits = post_out(post_act(post_norm(torch.addmm(e_post[t], h, w_h))))  # (B, stoch) RWM 3.1: q(z_t | h_t, x_t)
+            z = self.sample(logits, noise[t])
             hs.append(h)
-            zs.append(state["z"])
+            zs.append(z)
             post.append(logits)
         h = torch.stack(hs, 1)  # (B, T, deter)
-        return {"h": h, "z": torch.stack(zs, 1)}, torch.stack(post, 1), self.prior_net(h)
+        return {"h": h, "z": torch.stack(zs, 1)}, torch.stack(post, 1), self.prior_net(h) if prior else None
 
     def obs_step(self, state: dict, action: torch.Tensor, embed: torch.Tensor, is_first: torch.Tensor) -> dict:
         """One posterior step for acting: (N, ...) inputs as in `observe` without the time axis."""
-        states, _, _ = self.observe(embed[:, None], action[:, None], is_first[:, None], state)
+        states, _, _ = self.observe(embed[:, None], action[:, None], is_first[:, None], state, prior=False)
         return {k: v[:, 0] for k, v in states.items()}
 
     def imagine(self, start: dict, policy: Callable, horizon: int) -> tuple:
@@ -462,21 +485,19 @@ class RSSM(nn.Module):
 
 
 # -- world-model losses (RWM Eq. 2-5) --------------------------------------------------------------
-def categorical_kl(p_logits: torch.Tensor, q_logits: torch.Tensor, groups: int, unimix: float) -> torch.Tensor:
-    """KL[p || q] of two grouped categoricals, (..., groups * classes) logits -> (...), summed over groups."""
-    shape = (*p_logits.shape[:-1], groups, -1)
-    p = categorical_probs(p_logits.reshape(shape), unimix)
-    q = categorical_probs(q_logits.reshape(shape), unimix)
-    return (p * (p.log() - q.log())).sum((-2, -1))
-
-
 def kl_losses(post_logits: torch.Tensor, prior_logits: torch.Tensor, groups: int, unimix: float = 0.01,
               free_nats: float = 1.0) -> tuple:
     """KL balancing with free bits: (..., stoch) posterior and prior logits -> (L_dyn, L_rep), each (...).
 
-    Below `free_nats` each loss is the constant free_nats with zero gradient."""
-    kl_dyn = categorical_kl(post_logits.detach(), prior_logits, groups, unimix)
-    kl_rep = categorical_kl(post_logits, prior_logits.detach(), groups, unimix)
+    Both losses have the value KL[q || p]; they differ only in where the gradient stops, so the two
+    distributions and their logs are computed once and each loss detaches its own half. Below `free_nats` each loss is the constant free_nats
+    with zero gradient."""
+    shape = (*post_logits.shape[:-1], groups, -1)
+    q = categorical_probs(post_logits.reshape(shape), unimix)  # (..., groups, classes) posterior
+    p = categorical_probs(prior_logits.reshape(shape), unimix)  # prior
+    log_q, log_p = q.log(), p.log()
+    kl_dyn = (q.detach() * (log_q.detach() - log_p)).sum((-2, -1))  # KL[sg(q) || p]
+    kl_rep = (q * (log_q - log_p.detach())).sum((-2, -1))  # KL[q || sg(p)]
     l_dyn = torch.clamp(kl_dyn, min=free_nats)  # RWM Eq. 4: L_dyn = max(1, KL[sg(q) || p])
     l_rep = torch.clamp(kl_rep, min=free_nats)  # RWM Eq. 5: L_rep = max(1, KL[q || sg(p)])
     return l_dyn, l_rep
@@ -614,27 +635,34 @@ class Critic(nn.Module):
 def actor_critic_losses(feat: torch.Tensor, logp: torch.Tensor, entropy: torch.Tensor, reward: torch.Tensor,
                         cont: torch.Tensor, critic: Critic, slow_critic: Critic, retnorm: ReturnNorm,
                         gamma: float = 0.997, lam: float = 0.95, eta: float = 3e-4,
-                        slow_reg: float = 1.0) -> tuple:
+                        slow_reg: float = 1.0, start_cont: torch.Tensor = None) -> tuple:
     """DreamerV3 actor and critic losses on one imagined batch (no model gradients needed).
 
     feat (H + 1, N, F) imagined features s_0..s_H; logp, entropy (H, N) log π(a_t|s_t) and H[π(.|s_t)]
-    with gradients into the actor; reward, cont (H, N) predicted r_1..r_H and c_1..c_H. Updates
-    retnorm. Returns (actor loss, critic loss, {name: detached scalar tensor})."""
+    with gradients into the actor; reward, cont (H, N) predicted r_1..r_H and c_1..c_H; start_cont (N,)
+    c_0 = 1 - is_terminal of each start state (None: all 1). Updates retnorm.
+    Returns (actor loss, critic loss, {name: detached scalar tensor})."""
     feat = feat.detach()
     logits = critic(feat)  # (H + 1, N, K), one forward serves the targets and the loss
     tw = critic.twohot
     with torch.no_grad():
         value = tw.mean(logits.detach())  # (H + 1, N) v_0..v_H (DreamerV3 v1 bootstraps from the fast critic)
         ret = lambda_returns(reward, cont, value, gamma, lam)  # (H, N)
-        # Trajectory weight: probability of still being alive, w_0 = 1, w_t = prod_{k<=t} γ c_k.
-        weight = torch.cat([torch.ones_like(cont[:1]), torch.cumprod(gamma * cont, 0)[:-1]], 0)  # (H, N)
+        # Trajectory weight: probability of still being alive, w_0 = c_0, w_t = c_0 prod_{1<=k<=t} γ c_k.
+        # DreamerV3 sets c_0 = 1 - is_terminal of the replayed start state (its weight is
+        # cumprod(γ c) / γ over c_0..c_H), so trajectories imagined from a terminal state count zero.
+        c0 = torch.ones_like(cont[:1]) if start_cont is None else start_cont[None].to(cont.dtype)  # (1, N)
+        weight = torch.cat([c0, c0 * torch.cumprod(gamma * cont, 0)[:-1]], 0)  # (H, N)
         retnorm.update(ret)
         adv = (ret - value[:-1]) / retnorm.scale()  # DreamerV3: (R - v) / max(1, S)
         slow_target = slow_critic.value(feat[:-1])  # (H, N)
     # DreamerV3 actor: REINFORCE for discrete actions plus entropy bonus η H[π].
     actor_loss = -(weight * (logp * adv + eta * entropy)).mean()
     # DreamerV3 critic: two-hot CE to the λ-return, plus a regulariser towards the slow (EMA) critic.
-    critic_loss = (weight * (tw.loss(logits[:-1], ret) + slow_reg * tw.loss(logits[:-1], slow_target))).mean()
+    # Both terms are cross-entropies of the same logits, so one log-softmax serves them: -(y_ret + slow_reg
+    # y_slow) . log softmax(logits), the sum of the two TwoHot.loss values up to float rounding.
+    target = tw.encode(ret) + slow_reg * tw.encode(slow_target)  # (H, N, K)
+    critic_loss = (weight * -(target * logits[:-1].log_softmax(-1)).sum(-1)).mean()
     stats = {"actor": actor_loss.detach(), "critic": critic_loss.detach(), "entropy": entropy.detach().mean(),
              "ret": ret.mean(), "ret_scale": retnorm.scale()}
     return actor_loss, critic_loss, stats
@@ -743,11 +771,11 @@ class Agent:
         self.critic = Critic(feat, cfg.units, cfg.layers).to(device)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.retnorm = ReturnNorm(cfg.retnorm_decay).to(device)
-        # DreamerV3 optimiser settings: Adam, eps 1e-8 (model) / 1e-5 (actor, critic). foreach: one kernel
-        # call per op over all tensors instead of a Python loop (the same arithmetic and numbers).
-        self.opt_wm = torch.optim.Adam(self.wm.parameters(), cfg.wm_lr, eps=1e-8, foreach=True)
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr, eps=1e-5, foreach=True)
-        self.opt_critic = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr, eps=1e-5, foreach=True)
+        # DreamerV3 optimiser settings: Adam, eps 1e-8 (model) / 1e-5 (actor, critic). fused: one kernel for
+        # the whole step (the same update up to float rounding, ~3x cheaper than a per-op step here).
+        self.opt_wm = torch.optim.Adam(self.wm.parameters(), cfg.wm_lr, eps=1e-8, fused=True)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr, eps=1e-5, fused=True)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr, eps=1e-5, fused=True)
         self.wm_loss, self.ac_losses = self.wm.loss, self.imagined_losses
         if cfg.compile and compile_problem() is None:
             self.wm_loss = torch.compile(self.wm.loss, options=COMPILE_OPTIONS)
@@ -800,10 +828,12 @@ class Agent:
         state of the batch (DreamerV3 trains both on each replay batch). -> {loss name: float}."""
         stats, states = self.guarded(lambda: self.update_world_model(batch))
         start = {k: v.reshape(-1, v.shape[-1]) for k, v in states.items()}  # (B * T, ...) start states
+        start_cont = 1.0 - batch["is_terminal"].reshape(-1)  # (B * T,) c_0 of each start
         if self.cfg.imag_starts:  # our CPU saving: a random subset of the starts (DreamerV3 uses all)
             keep = torch.randperm(len(start["h"]), device=self.device)[:self.cfg.imag_starts]
-            start = {k: v[keep] for k, v in start.items()}
-        stats.update(self.guarded(lambda: self.update_actor_critic(start, (states, batch) if self.cfg.repval else None)))
+            start, start_cont = {k: v[keep] for k, v in start.items()}, start_cont[keep]
+        replay = (states, batch) if self.cfg.repval else None
+        stats.update(self.guarded(lambda: self.update_actor_critic(start, start_cont, replay)))
         return {k: float(v) for k, v in stats.items()}
 
     def update_world_model(self, batch: dict) -> tuple:
@@ -817,12 +847,13 @@ class Agent:
         self.opt_wm.step()
         return stats, states
 
-    def update_actor_critic(self, start: dict, replay: tuple = None) -> dict:
+    def update_actor_critic(self, start: dict, start_cont: torch.Tensor, replay: tuple = None) -> dict:
         """Imagine H steps from `start` with the actor (`imagined_losses`), then one actor and one critic
-        step and the slow critic's EMA. replay: optional (posterior states (B, T, ...), batch) for the
-        replayed-return critic loss (cfg.repval). -> {name: scalar tensor}."""
+        step and the slow critic's EMA. start_cont (N,): 1 - is_terminal of each start. replay: optional
+        (posterior states (B, T, ...), batch) for the replayed-return critic loss (cfg.repval).
+        -> {name: scalar tensor}."""
         cfg = self.cfg
-        actor_loss, critic_loss, stats = self.ac_losses(start, replay)
+        actor_loss, critic_loss, stats = self.ac_losses(start, start_cont, replay)
         check_finite(actor_loss, "actor")
         check_finite(critic_loss, "critic")
         for opt in (self.opt_actor, self.opt_critic):
@@ -834,7 +865,7 @@ class Agent:
         ema_update(self.slow_critic, self.critic, cfg.slow_critic_rate)
         return stats
 
-    def imagined_losses(self, start: dict, replay: tuple = None) -> tuple:
+    def imagined_losses(self, start: dict, start_cont: torch.Tensor, replay: tuple = None) -> tuple:
         """The forward half of `update_actor_critic`: imagination from `start` ({'h': (N, deter), 'z': (N, stoch)}),
         then the actor and critic losses (plus the replayed-return critic term if `replay`). The actor only
         needs sample(feat) and logp_entropy(feat, action). -> (actor loss, critic loss, {name: scalar tensor})."""
@@ -844,7 +875,7 @@ class Agent:
         logp, entropy = self.actor.logp_entropy(feat[:-1], action)  # (H, N) with actor gradients
         actor_loss, critic_loss, stats = actor_critic_losses(
             feat, logp, entropy, reward, cont, self.critic, self.slow_critic, self.retnorm,
-            cfg.gamma, cfg.lam, cfg.entropy, cfg.slow_critic_reg)
+            cfg.gamma, cfg.lam, cfg.entropy, cfg.slow_critic_reg, start_cont)
         if replay is not None:  # not in the DreamerV3 paper; its later code trains the critic on replay too
             states, batch = replay
             logits = self.critic(self.wm.rssm.feat(states))  # (B, T, K)

@@ -202,6 +202,132 @@ def test_rssm_is_first_resets_state():
     assert not torch.allclose(states["h"][:, 2], states2["h"][:, 2])
 
 
+# -- the fast update computes the straightforward one (same numbers up to float rounding) ---------------
+def naive_observe(rssm: dl.RSSM, embed, action, is_first):
+    """The posterior roll written plainly, one step at a time: mask, cat, Linear, GRU, cat, posterior MLP,
+    sample (each drawing its own uniforms), then the prior on all h."""
+    B, T = embed.shape[:2]
+    state, hs, zs, post = rssm.initial(B), [], [], []
+    keep = (1.0 - is_first).unsqueeze(-1)
+    for t in range(T):
+        h_prev, z_prev = state["h"] * keep[:, t], state["z"] * keep[:, t]
+        h = rssm.gru(rssm.inp(torch.cat([z_prev, action[:, t] * keep[:, t]], -1)), h_prev)
+        logits = rssm.post_net(torch.cat([h, embed[:, t]], -1))
+        state = {"h": h, "z": rssm.sample(logits)}
+        hs.append(h), zs.append(state["z"]), post.append(logits)
+    h = torch.stack(hs, 1)
+    return {"h": h, "z": torch.stack(zs, 1)}, torch.stack(post, 1), rssm.prior_net(h)
+
+
+def grads(out: torch.Tensor, params: list) -> list:
+    return torch.autograd.grad(out, params, allow_unused=True)
+
+
+def test_observe_equals_the_plain_loop_in_values_and_gradients():
+    """observe() takes the recurrence-free parts out of its loop (batched input halves, uniforms drawn in
+    one call, masks only where an episode starts): values and gradients must be the plain loop's."""
+    torch.manual_seed(0)
+    rssm = dl.RSSM(embed_dim=6, action_dim=3, deter=16, groups=4, classes=4, units=16)
+    B, T = 4, 7
+    embed = torch.randn(B, T, 6, requires_grad=True)
+    action = torch.eye(3)[torch.randint(3, (B, T))]
+    first = torch.zeros(B, T)
+    first[0, 0], first[2, 4] = 1, 1
+    outs = []
+    for fn in (rssm.observe, lambda *a: naive_observe(rssm, *a)):
+        torch.manual_seed(5)
+        states, post, prior = fn(embed, action, first)
+        probe = (states["h"] * torch.linspace(-1, 1, 16)).sum() + (post.tanh() * prior).sum() + states["z"][..., 1].sum()
+        outs.append([states["h"], states["z"], post, prior, *grads(probe, [embed, *rssm.parameters()])])
+    for fast, plain in zip(*outs):
+        assert torch.allclose(fast, plain, rtol=1e-5, atol=1e-6)
+    assert torch.equal(outs[0][1].round(), outs[1][1].round())  # the same samples: the same draws, same order
+
+
+def test_kl_losses_equal_two_separate_kls_with_their_stop_gradients():
+    torch.manual_seed(0)
+    post, prior = torch.randn(5, 12, requires_grad=True), torch.randn(5, 12, requires_grad=True)
+
+    def kl(p_logits, q_logits):  # KL[p || q] over 3 groups of 4 classes, with 1% unimix
+        p = dl.categorical_probs(p_logits.reshape(5, 3, 4), 0.01)
+        q = dl.categorical_probs(q_logits.reshape(5, 3, 4), 0.01)
+        return (p * (p.log() - q.log())).sum((-2, -1))
+
+    l_dyn, l_rep = dl.kl_losses(post, prior, 3, 0.01, free_nats=0.0)
+    n_dyn, n_rep = kl(post.detach(), prior), kl(post, prior.detach())
+    assert torch.allclose(l_dyn, n_dyn) and torch.allclose(l_rep, n_rep)
+    w = torch.arange(5.0)
+    for fast, plain in zip(grads((w * (0.5 * l_dyn + 0.1 * l_rep)).sum(), [post, prior]),
+                           grads((w * (0.5 * n_dyn + 0.1 * n_rep)).sum(), [post, prior])):
+        assert torch.allclose(fast, plain, atol=1e-6)
+
+
+def test_critic_loss_equals_the_sum_of_its_two_cross_entropies():
+    torch.manual_seed(0)
+    H, N, F_ = 4, 6, 5
+    feat, reward, cont = torch.randn(H + 1, N, F_), torch.randn(H, N), (torch.rand(H, N) > 0.2).float()
+    critic, slow = dl.Critic(F_, 8, 1), dl.Critic(F_, 8, 1)
+    for net in (critic, slow):  # non-zero outputs, so the targets differ
+        torch.nn.init.normal_(net.net[-1].weight)
+    logp, ent = torch.randn(H, N), torch.rand(H, N)
+    _, c_loss, _ = dl.actor_critic_losses(feat, logp, ent, reward, cont, critic, slow, dl.ReturnNorm(),
+                                          0.9, 0.95, 3e-4, slow_reg=0.7)
+    with torch.no_grad():
+        value = critic.value(feat)
+        ret = dl.lambda_returns(reward, cont, value, 0.9, 0.95)
+        weight = torch.cat([torch.ones(1, N), torch.cumprod(0.9 * cont, 0)[:-1]])
+        slow_target = slow.value(feat[:-1])
+    logits = critic(feat[:-1])
+    plain = (weight * (critic.twohot.loss(logits, ret) + 0.7 * critic.twohot.loss(logits, slow_target))).mean()
+    assert torch.allclose(c_loss, plain, rtol=1e-5)
+    for fast, ref in zip(grads(c_loss, list(critic.parameters())), grads(plain, list(critic.parameters()))):
+        assert torch.allclose(fast, ref, rtol=1e-4, atol=1e-7)
+
+
+def test_onehot_embedding_equals_the_lookup():
+    """The ids encoder writes nn.Embedding's lookup as one-hot @ table: the same values, the same gradient."""
+    torch.manual_seed(0)
+    space = gym.spaces.Box(2, 6, (3, 2, 2), np.int32)  # ids 2..6
+    enc = dl.Encoder(gym.spaces.Dict({"cube": space}), units=8, layers=2, cnn_depth=4, id_embed=3)
+    x = torch.randint(2, 7, (2, 5, 3, 2, 2))
+    out = enc({"cube": x})
+    lookup = enc.embeds["cube"](x.reshape(10, -1) - 2).flatten(1)  # (10, 12 cells * 3)
+    plain = enc.nets["cube"](lookup).reshape(2, 5, -1)
+    assert torch.equal(out, plain)
+    w = torch.randn_like(out)
+    params = list(enc.parameters())
+    for fast, ref in zip(grads((w * out).sum(), params), grads((w * plain).sum(), params)):
+        assert torch.allclose(fast, ref, atol=1e-6)
+
+
+def test_terminal_start_states_get_zero_weight():
+    """DreamerV3: an imagined trajectory's weight is c_0 prod γ c_k with c_0 = 1 - is_terminal of its start.
+    The entropy term's gradient exposes the weights: d actor_loss / d H_t = -η w_t / (H N)."""
+    H, N, gamma, eta = 3, 2, 0.9, 0.5
+    feat, reward = torch.randn(H + 1, N, 4), torch.zeros(H, N)
+    cont = torch.tensor([[1.0, 1.0], [0.0, 1.0], [1.0, 1.0]])  # trajectory 0 ends after its 2nd step
+    ent = torch.ones(H, N, requires_grad=True)
+    a_loss, _, _ = dl.actor_critic_losses(feat, torch.zeros(H, N), ent, reward, cont, dl.Critic(4, 8, 1),
+                                          dl.Critic(4, 8, 1), dl.ReturnNorm(), gamma, 0.95, eta,
+                                          start_cont=torch.tensor([1.0, 0.0]))  # start 1 is terminal
+    w = -grads(a_loss, [ent])[0] * H * N / eta
+    assert torch.allclose(w, torch.tensor([[1.0, 0.0], [gamma, 0.0], [0.0, 0.0]]))
+
+
+def test_update_from_terminal_starts_only_leaves_actor_and_critic_unchanged():
+    """End to end: if every replayed state is terminal, every imagined trajectory weighs zero, so the
+    actor and the critic get zero gradients (and Adam's first step with a zero gradient moves nothing)."""
+    env = dl.make_env("CartPole-v1")
+    torch.manual_seed(0)
+    agent = dl.Agent(env.observation_space, 2, tiny(imag_starts=8), torch.device("cpu"))
+    before = [p.detach().clone() for m in (agent.actor, agent.critic) for p in m.parameters()]
+    batch = cartpole_batch()
+    batch["is_terminal"] = torch.ones_like(batch["is_terminal"])
+    agent.update(batch)
+    assert all(torch.equal(p, q) for p, q in zip(before, (p for m in (agent.actor, agent.critic)
+                                                         for p in m.parameters())))
+
+
 def test_replay_samples_contiguous_sequences_from_the_ring():
     replay = dl.Replay(capacity=8, num_envs=2, rng=np.random.default_rng(0))
     for i in range(11):  # rows 3..10 survive
@@ -456,7 +582,7 @@ def test_imagination_from_a_subset_of_starts():
     cfg = tiny(imag_starts=5)
     agent = dl.Agent(env.observation_space, 2, cfg, torch.device("cpu"))
     seen = []
-    agent.update_actor_critic = lambda start, replay=None: seen.append(start["h"].shape) or {}
+    agent.update_actor_critic = lambda start, start_cont, replay=None: seen.append(start["h"].shape) or {}
     rows = [dl.make_row(np.zeros((1, 4), np.float32), np.zeros(1, int), np.ones(1), np.array([t == 0]),
                         np.zeros(1, bool), 2) for t in range(cfg.seq_len)]
     replay = dl.Replay(64, 1, np.random.default_rng(0))
