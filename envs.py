@@ -124,52 +124,46 @@ class Behavior:
 
 
 class Static(Behavior):
-    """An agent that never moves. Predictable: everything once seen (its position is the input).
-    Stochastic: a random position per episode (still static)."""
+    """An agent that never moves, at a random place per episode. Predictable: everything once seen
+    (its position is the input)."""
 
     def reset(self):
-        return [self.uniform_point(0.3) if self.stochastic else self.area.local(-0.5, 0.3)]
+        return [self.uniform_point(0.3)]
 
     def targets(self, pos, gazed):
         return pos
 
 
 class Periodic(Behavior):
-    """An agent on a circle of radius 1 m around the area centre at constant speed.
-    Predictable: the whole future from two views (phase and direction). Deterministic: period 40
-    steps from phase 0. Stochastic: random phase, period in [32, 48] steps, and 1 cm jitter per step."""
+    """An agent on a circle of radius 1 m around the area centre at constant speed, period 40 steps
+    from phase 0. Predictable: the whole future from two views (phase and direction)."""
 
-    RADIUS = 1.0
+    RADIUS, PERIOD = 1.0, 40.0
 
     def reset(self):
         self.t = 0
-        self.period = float(self.rng.integers(32, 49)) if self.stochastic else 40.0
-        self.phase = self.rng.uniform(0, 2 * math.pi) if self.stochastic else 0.0
         return [self._at(0)]
 
     def _at(self, t):
-        a = self.phase + 2 * math.pi * t / self.period
+        a = 2 * math.pi * t / self.PERIOD
         return self.area.local(self.RADIUS * math.cos(a), self.RADIUS * math.sin(a))
 
     def targets(self, pos, gazed):
         self.t += 1
-        p = self._at(self.t)
-        if self.stochastic:
-            p = (p[0] + 0.01 * self.rng.standard_normal(), p[1] + 0.01 * self.rng.standard_normal())
-        return [p]
+        return [self._at(self.t)]
 
 
 class Noise(Behavior):
     """White noise: the displacement is redrawn i.i.d. every step (Gaussian, 0.15 m per axis).
-    Unpredictable beyond 'stays near where it was': no learner can beat the noise floor.
-    Stochastic: the step's std is itself redrawn per step in [0.05, 0.3] m."""
+    Unpredictable beyond 'stays near where it was': no learner can beat the noise floor."""
+
+    STD = 0.15
 
     def reset(self):
         return [self.uniform_point()]
 
     def targets(self, pos, gazed):
-        s = self.rng.uniform(0.05, 0.3) if self.stochastic else 0.15
-        for dx, dz in (s * self.rng.standard_normal((8, 2))).tolist():  # first step that stays free
+        for dx, dz in (self.STD * self.rng.standard_normal((8, 2))).tolist():  # first step that stays free
             p = (pos[0][0] + dx, pos[0][1] + dz)
             if self.free(p):
                 return [p]
@@ -261,21 +255,27 @@ class Chasing(Behavior):
 
 
 class Peekaboo(Behavior):
-    """Animate, contingent on the gaze: hides behind an occluder and comes out towards the curious
-    agent while the gaze is on its quadrant, hiding again when the gaze leaves. Predictable only by
-    looking: its state depends on the learner's own actions (a in the model's input). Deterministic:
-    reacts at once, always around the occluder's left side, 0.25 m/step. Stochastic: a random 0-5
-    step delay before each reaction, a random side per emergence, speed in [0.15, 0.35] m/step."""
+    """Animate, contingent on the gaze: hides behind an occluder, peeks out past its edge now and then,
+    and comes all the way out towards the curious agent while the gaze is on its quadrant, hiding again
+    when the gaze leaves. Its state depends on the learner's own actions (a in the model's input). The
+    peeks are the sign of itself it gives to a short glance (without them no progress-driven learner
+    ever finds it); staying is what brings it fully out. Deterministic: a peek starts every 10 steps
+    (out to the occluder's edge, a step there, back), the gaze is answered at once, 0.4 m/step, always
+    around the left side. Stochastic: 6-14 steps between peeks, a random 0-2 step delay before each
+    answer to the gaze, a random side per emergence, speed in [0.3, 0.5] m/step."""
 
     animate = True
     HIDE, SIDE, OUT = (1.0, 0.0), (0.2, 0.95), (-0.8, 0.0)  # (radial, tangential) way points
+    PEEK_EVERY, PEEK_OUT = 10, 4  # steps from one peek's start to the next; steps heading for the edge
 
     def reset(self):
-        self.progress, self.delay, self.was_gazed, self.side, self.speed = 0.0, 0, False, 1.0, 0.25
+        self.progress, self.delay, self.was_gazed, self.side, self.speed = 0.0, 0, False, 1.0, 0.4
+        self.clock = 0  # steps since the last peek started (counted only while unwatched)
+        self.period = self.PEEK_EVERY
         return [self.area.local(*self.HIDE)]
 
     def path_point(self, s):
-        """Point at arc parameter s in [0, 2] on hide -> side -> out."""
+        """Point at arc parameter s in [0, 2] on hide -> side (the occluder's edge) -> out."""
         (r0, t0), (r1, t1), (r2, t2) = self.HIDE, self.SIDE, self.OUT
         t1 *= self.side
         if s <= 1.0:
@@ -283,19 +283,32 @@ class Peekaboo(Behavior):
         s -= 1.0
         return self.area.local(r1 + (r2 - r1) * s, t1 + (t2 - t1) * s)
 
+    def goal(self, gazed):
+        """Arc parameter the agent heads for: out (2) while watched, else the edge (1) during a peek's
+        first PEEK_OUT steps and the hiding spot (0) otherwise."""
+        if gazed:
+            return 2.0
+        self.clock += 1
+        if self.clock >= self.period:  # a new peek
+            self.clock = 0
+            self.period = int(self.rng.integers(6, 15)) if self.stochastic else self.PEEK_EVERY
+            if self.stochastic and self.progress == 0.0:
+                self.side = 1.0 if self.rng.random() < 0.5 else -1.0
+        return 1.0 if self.clock < self.PEEK_OUT else 0.0
+
     def targets(self, pos, gazed):
-        if gazed != self.was_gazed:  # the gaze arrived or left: (maybe) wait, then react
+        if gazed != self.was_gazed:  # the gaze arrived or left: (maybe) wait, then answer
             self.was_gazed = gazed
             if self.stochastic:
-                self.delay = int(self.rng.integers(0, 6))
-                self.speed = self.rng.uniform(0.15, 0.35)
+                self.delay = int(self.rng.integers(0, 3))
+                self.speed = self.rng.uniform(0.3, 0.5)
                 if gazed and self.progress == 0.0:
                     self.side = 1.0 if self.rng.random() < 0.5 else -1.0
         if self.delay > 0:
             self.delay -= 1
             return pos
-        ds = self.speed / 1.2  # each of the two path legs is ~1.2 m long
-        self.progress = min(self.progress + ds, 2.0) if gazed else max(self.progress - ds, 0.0)
+        ds, goal = self.speed / 1.2, self.goal(gazed)  # each of the two path legs is ~1.2 m long
+        self.progress = min(self.progress + ds, goal) if goal > self.progress else max(self.progress - ds, goal)
         return [self.path_point(self.progress)]
 
 
@@ -471,8 +484,10 @@ class PlayroomEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         self.aux = np.array(options.get("aux", self.default_aux), dtype=np.float64).reshape(4 * N_AUX, 2)
+        # Section 3: the stochastic variants are of the animate behaviours; static, periodic and noise are
+        # the same in both worlds.
         self.behaviors = [BEHAVIOR_CLASSES[b](area, [tuple(p) for p in self.aux[N_AUX * k:N_AUX * (k + 1)]],
-                                              self.stochastic, self.np_random)
+                                              self.stochastic and BEHAVIOR_CLASSES[b].animate, self.np_random)
                           for k, (area, b) in enumerate(zip(self.areas, self.quadrant_behaviors))]
         self.pos = [[0.0, 0.0] for _ in range(N_SLOTS)]  # true (x, z) per slot; absent slots stay 0
         for k, beh in enumerate(self.behaviors):
@@ -748,15 +763,15 @@ def validation_set(behavior, stochastic=False, n=8, seed=0, T=40):
     The gaze is fixed on the behaviour's quadrant (quadrant 3 for animate behaviours, its mixture
     quadrant otherwise) and each trajectory has the crafted variation of Section 6 (the paper's
     Appendix F is missing; these are our choices): reaching with its three objects at new random
-    places; peekaboo with the gaze arriving, leaving and coming back at random times (the only way
-    to test a contingent behaviour); static at a new random place (its stochastic variant's start);
+    places; peekaboo watched from the start (it comes out), left at a random step and watched again a
+    few steps later (the gaze's effect is what there is to predict in a contingent behaviour); static at a new random place;
     every other behaviour from a new phase (a random number of warm-up steps).
     Returns obs (n, T + 1, OBS_DIM) float32, actions (n, T) int64 (action t leads from obs t to t+1),
     and `quadrant`, the index of the component group I_k that the case scores.
     """
     _check_choice("behaviour", behavior, BEHAVIORS)
     animate = behavior if behavior in ANIMATE else "chasing"
-    env = PlayroomEnv("mixture", animate, stochastic or behavior == "static")
+    env = PlayroomEnv("mixture", animate, stochastic)
     q = 3 if behavior in ANIMATE else ("static", "periodic", "noise").index(behavior)
     rng = np.random.default_rng(seed)
     obs, acts = np.zeros((n, T + 1, OBS_DIM), np.float32), np.zeros((n, T), np.int64)
@@ -769,15 +784,16 @@ def validation_set(behavior, stochastic=False, n=8, seed=0, T=40):
                     break
             aux[N_AUX * q:N_AUX * (q + 1)] = np.array(env.areas[q].c) + local
         bearing = env.areas[q].bearing_deg
-        start = bearing + 96.0 if behavior == "peekaboo" else bearing
+        start = bearing
         ob, _ = env.reset(seed=int(rng.integers(2 ** 31)), options={"aux": aux, "gaze_deg": start})
         if behavior != "peekaboo":  # new start state: warm the program up for a random number of steps
             for _ in range(int(rng.integers(0, 40))):
                 ob, *_ = env.step(0)
         schedule = np.zeros(T, np.int64)
-        if behavior == "peekaboo":  # look back at step t1, away at t2, back at t3
-            t1, t2, t3 = sorted(rng.choice(np.arange(2, T - 2), 3, replace=False))
-            schedule[[t1, t2, t3]] = [8, 7, 8]  # -96, +96, -96
+        if behavior == "peekaboo":  # look away at step t1, back at t2
+            t1 = int(rng.integers(6, T // 2))
+            t2 = t1 + int(rng.integers(3, 9))
+            schedule[[t1, t2]] = [7, 8]  # +96, -96
         obs[i, 0] = ob
         for t, a in enumerate(schedule):
             ob, *_ = env.step(int(a))

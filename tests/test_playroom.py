@@ -93,6 +93,21 @@ def test_periodic_returns_after_one_period():
     assert np.linalg.norm(p[period // 2] - p[0]) > 1.5  # it did move: opposite side of a 1 m circle
 
 
+@pytest.mark.parametrize("animate", ANIMATE)
+def test_inanimate_behaviours_are_the_same_in_both_variants(animate):
+    """Only the animate behaviours have stochastic variants (Section 3): static and periodic follow the
+    same path in both, and noise keeps its 0.15 m step (the shared RNG makes its draws differ)."""
+    runs = []
+    for stochastic in (False, True):
+        env = PlayroomEnv("mixture", animate, stochastic)
+        env.reset(seed=4)
+        runs.append(run(env, 400)[0])
+    assert np.array_equal(runs[0][:, 0], runs[1][:, 0]) and np.abs(runs[0][:, 2] - runs[1][:, 2]).max() < 1e-9
+    for pos in runs:
+        step = np.diff(pos[:, 4], axis=0)  # noise's slot
+        assert 0.12 < step.std() < 0.18
+
+
 def test_noise_increments_uncorrelated():
     env = PlayroomEnv("noise", "chasing")
     env.reset(seed=0)
@@ -143,28 +158,62 @@ def test_reaching_touches_every_object_in_turn(stochastic):
     assert all(a != b for a, b in zip(order, order[1:]))
 
 
+def look(env, quadrant: int) -> None:
+    """Point the gaze at a quadrant's centre without a step (the behaviours react on the next step)."""
+    env.gaze_deg = envs.Area(quadrant).bearing_deg
+
+
 @pytest.mark.parametrize("stochastic", [False, True])
 def test_peekaboo_comes_out_when_looked_at(stochastic):
+    """Fully out (past the occluder's edge, arc > 1) only while watched; back within a few steps of the
+    gaze leaving; and in view for most of a held gaze."""
     env = PlayroomEnv("mixture", "peekaboo", stochastic)
     env.reset(seed=0)
-    hide = np.array(env.behaviors[3].path_point(0.0))
+    beh = env.behaviors[3]
     out_gazed, out_not = [], []
     rng = np.random.default_rng(0)
     for t in range(3000):
         env.step(int(rng.integers(1, 9)) if rng.random() < 0.15 else 0)  # dwell, then look elsewhere
-        out = np.linalg.norm(env.true_pos[6] - hide) > 0.5
-        (out_gazed if env.gazed == 3 else out_not).append(out)
+        (out_gazed if env.gazed == 3 else out_not).append(beh.progress > 1.0)
     assert len(out_gazed) > 100 and len(out_not) > 100
-    assert np.mean(out_gazed) > 0.5 and np.mean(out_not) < 0.25
-    assert np.mean(out_gazed) > 3 * np.mean(out_not)
+    assert np.mean(out_gazed) > 0.5 and np.mean(out_not) < 0.1
+    look(env, 3)
+    seen = [env.step(0)[0] is not None and env.visible()[6] for _ in range(30)]
+    assert np.mean(seen) > 0.85  # a held gaze sees it nearly all the time
+    look(env, 1)
+    for _ in range(8):  # 0.3 m/step at least: from out (arc 2) back past the edge in <= 8 steps
+        env.step(0)
+    assert beh.progress <= 1.0
+
+
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_peekaboo_peeks_out_while_unwatched(stochastic):
+    """While the gaze is elsewhere it hides behind the occluder but peeks past the edge now and then:
+    a glance at its quadrant sees it some of the time (deterministic: one peek every 10 steps)."""
+    env = PlayroomEnv("mixture", "peekaboo", stochastic)
+    env.reset(seed=0, options={"gaze_deg": 135.0})
+    seen = []
+    for _ in range(300):
+        env.step(0)  # watching quadrant 1
+        look(env, 3)
+        seen.append(env.visible()[6])  # what a glance at quadrant 3 would see now
+        look(env, 1)
+    seen = np.array(seen)
+    assert 0.1 < seen.mean() < 0.6  # sometimes, not always
+    starts = np.flatnonzero(np.diff(seen) > 0)  # the steps where a peek becomes visible
+    assert len(starts) >= 15
+    if not stochastic:
+        assert set(np.diff(starts)[1:]) == {10}  # (the first peek starts at reset)
 
 
 def test_peekaboo_hidden_behind_occluder():
     env = PlayroomEnv("mixture", "peekaboo")
-    env.reset(seed=0, options={"gaze_deg": 135.0})  # looking at quadrant 1: agent hides
+    env.reset(seed=0, options={"gaze_deg": 135.0})  # looking at quadrant 1: agent hides between peeks
     for _ in range(30):
         env.step(0)
-    env.gaze_deg = envs.Area(3).bearing_deg  # look straight at it without giving it time to react
+        if env.behaviors[3].progress == 0.0:
+            break
+    look(env, 3)  # look straight at it without giving it time to react
     assert env.visible()[6] == 0.0  # in the FOV but behind the occluder
     for _ in range(30):
         env.step(0)
