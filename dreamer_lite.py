@@ -91,6 +91,19 @@ class Config:
     resume: bool = False  # continue the run in runs/dreamer_lite/<name>/ from its checkpoint
     quiet: bool = False  # no progress bar
     plots: bool = True  # write the return-curve and open-loop PNGs at the end
+    profile: int = 0  # time this many updates at these settings, print where the time goes, and exit (no run)
+
+
+# Per-environment defaults, as DreamerV3's configs have them: parse_config applies the env's entry to every
+# flag the command line leaves out (Config() itself keeps the generic defaults). Each with its reason.
+ENV_DEFAULTS = {
+    "CartPole-v1": ({"train_ratio": 1024.0, "imag_cont": "prob"},
+                    "the settings that reached 450 within 50k steps on 3/3 seeds; at ratio 256 or with 0/1 "
+                    "continue flags runs plateaued at 200-300 (docs/EXPERIMENTS.md)"),
+    "VoxelMine-v0": ({"train_ratio": 128.0, "eval_every": 10_000, "eval_episodes": 3},
+                     "an update costs ~3x a CartPole one (the block-id cube), so ratio 128 keeps 40k env steps "
+                     "near 40 minutes on one core; evaluation episodes run to the 3,000-step budget"),
+}
 
 
 def _field_help() -> dict:
@@ -103,17 +116,25 @@ def _field_help() -> dict:
 
 
 def parse_config(argv=None) -> Config:
-    """Build an argparse parser from the Config dataclass (one flag per field) and parse argv."""
+    """Build an argparse parser from the Config dataclass (one flag per field) and parse argv; the
+    ENV_DEFAULTS entry of the chosen --env fills every flag the command line does not give."""
     helps = _field_help()
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    epilog = "per-environment defaults (used where the flag is not given):\n" + "\n".join(
+        f"  {env}: {' '.join(f'--{k} {v}' for k, v in kv.items())}\n      why: {why}"
+        for env, (kv, why) in ENV_DEFAULTS.items())
+    p = argparse.ArgumentParser(description=__doc__, epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                argument_default=argparse.SUPPRESS)  # only the flags given appear in the namespace
     for f in dataclasses.fields(Config):
         kind = {"int": int, "float": float, "str": str, "bool": bool}[getattr(f.type, "__name__", f.type)]
-        h = f"{helps.get(f.name, '')} (default: {f.default})".replace("%", "%%")
+        per_env = "".join(f"; {env}: {kv[f.name]}" for env, (kv, _) in ENV_DEFAULTS.items() if f.name in kv)
+        h = f"{helps.get(f.name, '')} (default: {f.default}{per_env})".replace("%", "%%")
         if kind is bool:
-            p.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, default=f.default, help=h)
+            p.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, help=h)
         else:
-            p.add_argument(f"--{f.name}", type=kind, default=f.default, help=h)
-    return Config(**vars(p.parse_args(argv)))
+            p.add_argument(f"--{f.name}", type=kind, help=h)
+    given = vars(p.parse_args(argv))
+    env_defaults = ENV_DEFAULTS.get(given.get("env", Config.env), ({}, ""))[0]
+    return Config(**{**env_defaults, **given})
 
 
 # -- env factory -----------------------------------------------------------------------------------
@@ -1278,10 +1299,91 @@ def plot_open_loop(agent: Agent, cfg: Config, png_path: str, max_len: int = 100)
     plt.close(fig)
 
 
+# -- profile of one update ------------------------------------------------------------------------
+def profile_update(cfg: Config, warmup: int = 3) -> dict:
+    """Time cfg.profile updates at cfg's settings on a replay of random-policy steps, phase by phase.
+
+    The phases are timed by wrapping the methods an update calls (the update itself is unchanged):
+    observe loop (RSSM.observe), encoder, world-model heads and KL (the rest of WorldModel.loss), each
+    backward, each optimiser step, imagination (WorldModel.imagine) and the actor-critic losses (the rest
+    of imagined_losses). -> {phase: ms per update}, with 'other' (clipping, EMA, batching) and 'total'."""
+    validate(cfg)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    device, rng = pick_device(cfg.device), np.random.default_rng(cfg.seed)
+    envs = make_vector_env(cfg)
+    agent = Agent(envs.single_observation_space, envs.single_action_space.n, cfg, device)
+    replay = Replay(max(cfg.prefill, cfg.seq_len), cfg.num_envs, rng)
+    obs, _ = envs.reset(seed=train_seeds(cfg, 0))
+    first = np.ones(cfg.num_envs, bool)
+    prev = np.zeros(cfg.num_envs, int)
+    for _ in range(replay.capacity):
+        a = rng.integers(0, agent.num_actions, cfg.num_envs)
+        obs_next, reward, term, trunc, _ = envs.step(a)
+        replay.add(make_row(obs, prev, np.zeros(cfg.num_envs), first, np.zeros(cfg.num_envs, bool), agent.num_actions))
+        obs, prev, first = obs_next, a, term | trunc
+    envs.close()
+    times = collections.Counter()
+
+    def timed(name: str, fn: Callable) -> Callable:
+        def call(*args, **kw):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kw)
+            finally:
+                times[name] += time.perf_counter() - t
+        return call
+
+    global backward_one_thread
+    plain_backward, calls = backward_one_thread, []
+    backward_one_thread = lambda loss: timed("wm backward" if len(calls) % 2 == 0 else "ac backward",  # noqa: E731
+                                             plain_backward)(loss) or calls.append(1)
+    wm = agent.wm
+    wm.rssm.observe = timed("observe loop", wm.rssm.observe)
+    wm.encoder.forward = timed("encoder", wm.encoder.forward)
+    wm_loss, wm.imagine = timed("wm loss", agent.wm_loss), timed("imagination", wm.imagine)
+    agent.wm_loss, agent.ac_losses = wm_loss, timed("ac loss", agent.ac_losses)
+    for name, opt in (("wm optimiser", agent.opt_wm), ("ac optimisers", agent.opt_actor), ("ac optimisers", agent.opt_critic)):
+        opt.step = timed(name, opt.step)
+    try:
+        batches = [to_torch(replay.sample(cfg.batch_size, cfg.seq_len), agent.obs_space, device)
+                   for _ in range(warmup + cfg.profile)]
+        for i, batch in enumerate(batches):
+            if i == warmup:
+                times.clear()
+            t = time.perf_counter()
+            agent.update(batch)
+            times["total"] += time.perf_counter() - t
+    finally:
+        backward_one_thread = plain_backward
+    ms = {k: 1e3 * v / cfg.profile for k, v in times.items()}
+    ms["heads and KL"] = ms.pop("wm loss") - ms["observe loop"] - ms["encoder"]
+    ms["actor-critic losses"] = ms.pop("ac loss") - ms["imagination"]
+    order = ["encoder", "observe loop", "heads and KL", "wm backward", "wm optimiser", "imagination",
+             "actor-critic losses", "ac backward", "ac optimisers"]
+    out = {k: ms[k] for k in order}
+    out["other"] = ms["total"] - sum(out.values())
+    out["total"] = ms["total"]
+    return out
+
+
+def profile_table(cfg: Config, ms: dict) -> str:
+    """The profile as a Markdown table (ms per update and share of the total)."""
+    lines = [f"{cfg.env}, batch {cfg.batch_size}x{cfg.seq_len}, {cfg.imag_starts or cfg.batch_size * cfg.seq_len} "
+             f"imagination starts, horizon {cfg.horizon}, {torch.get_num_threads()} threads, {cfg.profile} updates",
+             "", "| phase | ms / update | share |", "|---|---:|---:|"]
+    lines += [f"| {k} | {v:.1f} | {100 * v / ms['total']:.0f}% |" for k, v in ms.items() if k != "total"]
+    return "\n".join(lines + [f"| total | {ms['total']:.1f} | 100% |"])
+
+
 # -- main ------------------------------------------------------------------------------------------
 def main(argv=None) -> None:
     cfg = parse_config(argv)
     try:
+        if cfg.profile:
+            print(profile_table(cfg, profile_update(cfg)))
+            return
         summary = train(cfg)
     except (ValueError, FileNotFoundError, FloatingPointError) as e:
         raise SystemExit(f"error: {e}")

@@ -674,6 +674,36 @@ def test_cli_parses_every_config_field():
     assert set(helps) == {f.name for f in dataclasses.fields(dl.Config)}  # every flag explained
 
 
+def test_per_env_defaults_fill_only_the_flags_not_given_and_help_prints_them(capsys):
+    for env, (kv, why) in dl.ENV_DEFAULTS.items():
+        cfg = dl.parse_config(["--env", env])
+        assert all(getattr(cfg, k) == v for k, v in kv.items()), env
+        key = next(iter(kv))
+        other = {float: 3.5, int: 3, str: "mode"}[type(kv[key])]
+        assert getattr(dl.parse_config(["--env", env, f"--{key}", str(other)]), key) == other  # the flag wins
+    cfg = dl.parse_config(["--env", "Acrobot-v1"])  # no entry: the dataclass defaults
+    assert cfg.train_ratio == dl.Config.train_ratio and cfg.imag_cont == dl.Config.imag_cont
+    with pytest.raises(SystemExit):
+        dl.parse_config(["--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    for env, (kv, why) in dl.ENV_DEFAULTS.items():
+        assert " ".join(f"--{k} {v}" for k, v in kv.items()) in help_text
+        assert " ".join(why.split()) in help_text
+        for k, v in kv.items():
+            assert f"{env}: {v}" in help_text  # in the flag's own help line too
+
+
+def test_profile_times_every_phase_of_a_real_update():
+    cfg = tiny(profile=2, prefill=64)
+    ms = dl.profile_update(cfg, warmup=1)
+    assert list(ms)[-2:] == ["other", "total"]
+    assert all(v > 0 for k, v in ms.items() if k != "other")
+    assert abs(sum(v for k, v in ms.items() if k != "total") - ms["total"]) < 1e-6
+    assert dl.backward_one_thread.__name__ == "backward_one_thread"  # the timing wrapper is removed again
+    table = dl.profile_table(cfg, ms)
+    assert "| observe loop |" in table and "| imagination |" in table and "| total |" in table
+
+
 # -- slow learning check (python -m pytest tests/test_dreamer.py -m slow) --------------------------
 @pytest.mark.slow
 def test_slow_cartpole_learns_within_10k_steps(tmp_path, monkeypatch):
