@@ -71,8 +71,9 @@ class DeltaProgress(gp.GammaProgress):
 
 
 class Adversarial:
-    """Adversarial curiosity (Eq. 8; Stadie et al. 2015, Pathak et al. 2017): reward = the current
-    world-model loss L(θ_new) on the latest window."""
+    """Adversarial curiosity (Eq. 8; Stadie et al. 2015, Pathak et al. 2017): reward = the current world
+    model's ℓ2 prediction loss on the latest window (Section 6), i.e. L(θ_new)'s masked position error
+    Σ_t' Σ_i m_t',i ||ĉ_t',i - c_t',i||², without the mask cross-entropy. x (B, W, D), a (B, W - 1) -> (B,)."""
 
     trains_controller = True
 
@@ -81,7 +82,7 @@ class Adversarial:
 
     @torch.no_grad()
     def reward(self, x, a):
-        return self.theta_new.loss(x, a).sum(0)
+        return self.theta_new.loss(x, a, ce_weight=0.0).sum(0)  # Section 6: "the ℓ2 prediction loss"
 
     def update(self, x, a, wm_loss):
         pass
@@ -100,7 +101,7 @@ class RandomGaze(Adversarial):
     trains_controller = False
 
     def reward(self, x, a):
-        return torch.zeros(len(x))
+        return x.new_zeros(len(x))
 
 
 class RunningMeanStd:
@@ -119,24 +120,28 @@ class RunningMeanStd:
 
 class RND:
     """Random Network Distillation (Burda et al. 2018): a frozen random target f and a trained
-    predictor g on the (running-normalised, clipped to ±5) latest observation; reward ||g(x) - f(x)||²
-    divided by the running std of the discounted intrinsic return."""
+    predictor g on the (running-normalised, clipped to ±5) latest observation; reward ||g(x) - f(x)||².
+    Burda et al. divide it by the running std of the discounted intrinsic return; here the training loop's
+    RewardScale divides it by its running RMS, as it does every other signal, so it is normalised once and
+    the same way as the methods it is compared with. reward(x, a): x (B, W, D) -> (B,)."""
 
     trains_controller = True
 
-    def __init__(self, obs_dim, out_dim=64, lr=1e-4, discount=0.99, seed=0):
+    def __init__(self, obs_dim, out_dim=64, lr=1e-4, seed=0, device="cpu"):
         g = torch.Generator().manual_seed(seed + 1)
         mlp = lambda: nn.Sequential(nn.Linear(obs_dim, 128), nn.ReLU(), nn.Linear(128, out_dim))  # noqa: E731
         self.target, self.predictor = mlp(), mlp()
         with torch.no_grad():
             for p in self.target.parameters():
                 p.copy_(torch.randn(p.shape, generator=g) / np.sqrt(p.shape[-1]))
-        self.target.requires_grad_(False)
+        self.target.requires_grad_(False).to(device)
+        self.predictor.to(device)
         self.opt = gp.adam(self.predictor.parameters(), lr)
-        self.obs_rms, self.ret_rms, self.ret, self.discount = RunningMeanStd(obs_dim), RunningMeanStd(), 0.0, discount
+        self.obs_rms = RunningMeanStd(obs_dim)
 
     def _norm(self, obs):  # (B, D)
-        mean, std = (torch.as_tensor(v, dtype=obs.dtype) for v in (self.obs_rms.mean, np.sqrt(self.obs_rms.var) + 1e-8))
+        mean, std = (torch.as_tensor(v, dtype=obs.dtype, device=obs.device)
+                     for v in (self.obs_rms.mean, np.sqrt(self.obs_rms.var) + 1e-8))
         return ((obs - mean) / std).clamp(-5, 5)
 
     def error(self, obs):
@@ -147,12 +152,8 @@ class RND:
     @torch.no_grad()
     def reward(self, x, a):
         obs = x[:, -1]  # the observation each window ends with
-        self.obs_rms.update(obs.numpy())
-        r = self.error(obs).numpy()
-        for ri in r:  # running discounted intrinsic return, whose std scales the reward
-            self.ret = self.discount * self.ret + ri
-            self.ret_rms.update(np.array([self.ret]))
-        return torch.as_tensor(r / np.sqrt(self.ret_rms.var + 1e-8), dtype=torch.float32)
+        self.obs_rms.update(obs.cpu().numpy())
+        return self.error(obs)  # raw: RewardScale is its only normalisation
 
     def update(self, x, a, wm_loss):
         loss = self.error(x[:, -1]).mean()
@@ -162,32 +163,34 @@ class RND:
 
     def state_dict(self):
         return {"predictor": self.predictor.state_dict(), "target": self.target.state_dict(), "opt": self.opt.state_dict(),
-                "obs_rms": vars(self.obs_rms), "ret_rms": vars(self.ret_rms), "ret": self.ret}  # plain data, no classes
+                "obs_rms": vars(self.obs_rms)}  # plain data, no classes
 
     def load_state_dict(self, s):
         self.predictor.load_state_dict(s["predictor"]), self.target.load_state_dict(s["target"])
         self.opt.load_state_dict(s["opt"])
-        vars(self.obs_rms).update(s["obs_rms"]), vars(self.ret_rms).update(s["ret_rms"])
-        self.ret = s["ret"]
+        vars(self.obs_rms).update(s["obs_rms"])
 
 
 class Disagreement:
     """Disagreement (Pathak et al. 2019, Eq. 9): N world models trained on bootstrapped resamples of
-    each batch; reward = variance across members of their predictions (positions and mask
-    probabilities), summed over the output window, agents and components."""
+    each batch; reward = variance across members of the outputs that the world-model loss L scores: the
+    positions of the agents in view (m = 1) and the mask probabilities of all real agents, summed over
+    the output window, agents and components. x (B, W, D), a (B, W - 1) -> (B,)."""
 
     trains_controller = True
 
-    def __init__(self, make_model, n=3, lr=1e-3, seed=0):
-        self.members = [make_model() for _ in range(n)]  # independent initialisations
+    def __init__(self, make_model, n=3, lr=1e-3, seed=0, device="cpu"):
+        self.members = [make_model().to(device) for _ in range(n)]  # independent initialisations
         self.opts = [gp.adam(m.parameters(), lr) for m in self.members]
-        self.gen = torch.Generator().manual_seed(seed + 2)
+        self.gen = torch.Generator().manual_seed(seed + 2)  # bootstrap draws on the CPU, the same on any device
 
     @torch.no_grad()
     def reward(self, x, a):
-        preds = [torch.cat([pos.flatten(2), torch.sigmoid(logit).flatten(2)], -1) for pos, logit in
-                 (m(x, a) for m in self.members)]  # each (K, B, F)
-        return torch.stack(preds).var(0, unbiased=False).sum((0, 2))  # (B,)
+        pos, logit = zip(*(member(x, a) for member in self.members))  # N x (K, B, τ_out, S, 2), N x (K, B, τ_out, S)
+        _, m = self.members[0].targets(x)  # (K, B, τ_out, S): L scores an agent's position only where m = 1
+        var_pos = torch.stack(pos).var(0, unbiased=False).sum(-1) * m  # Eq. 9 on the scored positions
+        var_mask = torch.sigmoid(torch.stack(logit)).var(0, unbiased=False)
+        return ((var_pos + var_mask) * self.members[0].slot_valid[:, None, None]).sum((0, 2, 3))  # (B,)
 
     def update(self, x, a, wm_loss):
         for m, opt in zip(self.members, self.opts):
@@ -217,9 +220,11 @@ def make_signal(world_model, cfg):
         return Adversarial(world_model)
     if cfg.method == "random":
         return RandomGaze(world_model)
+    device = world_model.slot_valid.device  # every signal lives where θ_new does
     if cfg.method == "rnd":
-        return RND(envs.OBS_DIM, cfg.rnd_dim, seed=cfg.seed)
-    return Disagreement(lambda: gp.ComponentWorldModel(*world_model.init_args), cfg.ensemble, cfg.wm_lr, cfg.seed)
+        return RND(envs.OBS_DIM, cfg.rnd_dim, seed=cfg.seed, device=device)
+    return Disagreement(lambda: gp.ComponentWorldModel(*world_model.init_args), cfg.ensemble, cfg.wm_lr, cfg.seed,
+                        device)
 
 
 def run_dir(cfg):

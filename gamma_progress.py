@@ -399,25 +399,31 @@ def dqn_update(q, q_target, opt, s, a, r, s_next, discount):
 
 
 class RewardScale:
-    """Divides rewards by their running root mean square (an EMA of r², rate `rate` per reward). The
-    paper is silent on reward scale; ours shrinks ~100x over a run as θ_old catches up (early on
-    L(θ_old) is large everywhere), which would leave the DQN with stale, early-scale Q-values.
+    """Divides rewards by their running root mean square: an EMA of r² at rate `rate` per reward, started
+    at 0 and divided by 1 - (1 - rate)^n after n rewards (Adam's bias correction, Kingma & Ba 2015), so
+    early rewards are divided by the RMS of the rewards so far, neither by √rate of it nor by the first
+    reward alone. The paper is silent on reward scale; ours shrinks ~100x over a run as θ_old catches up
+    (early on L(θ_old) is large everywhere), which would leave the DQN with stale, early-scale Q-values.
     rate 0: rewards as they are."""
 
     def __init__(self, rate):
-        self.rate, self.sq = rate, None
+        self.rate, self.sq, self.n = rate, 0.0, 0  # EMA of r², rewards seen
+
+    def rms(self):
+        return math.sqrt(self.sq / (1 - (1 - self.rate) ** self.n))  # bias-corrected
 
     def divide(self, r):
         """r divided by the current scale, without updating it."""
-        return r / (math.sqrt(self.sq) + 1e-8) if self.rate and self.sq is not None else r
+        return r / (self.rms() + 1e-8) if self.rate and self.n else r
 
     def normalize(self, r):  # r (N,) in collection order
         if not self.rate:
             return r
         out = np.empty_like(r)
         for i, ri in enumerate(r):
-            self.sq = ri * ri if self.sq is None else self.sq + self.rate * (ri * ri - self.sq)
-            out[i] = ri / (np.sqrt(self.sq) + 1e-8)
+            self.sq += self.rate * (float(ri) ** 2 - self.sq)
+            self.n += 1
+            out[i] = ri / (self.rms() + 1e-8)
         return out
 
 

@@ -4,6 +4,7 @@ import dataclasses
 import json
 import importlib.util
 import os
+from collections import deque
 
 import numpy as np
 import pytest
@@ -25,18 +26,54 @@ def batch(n=8, seed=0):
     return torch.rand(n, 6, envs.OBS_DIM, generator=g), torch.randint(0, 9, (n, 5), generator=g)
 
 
-def test_adversarial_reward_is_the_loss():
-    wm = model()
-    x, a = batch()
-    assert torch.allclose(bl.Adversarial(wm).reward(x, a), wm.loss(x, a).sum(0))
+def seen_batch(n=8, seed=0):
+    """batch() with binary masks m: each agent slot in view (1) or not (0) at each step."""
+    x, a = batch(n, seed)
+    g = torch.Generator().manual_seed(seed + 1)
+    x[..., 2 * envs.N_SLOTS:3 * envs.N_SLOTS] = torch.randint(0, 2, (n, 6, envs.N_SLOTS), generator=g).float()
+    return x, a
+
+
+def test_adversarial_reward_is_the_masked_l2_position_loss():
+    # one component, agents 0 and 1, τ_in = τ_out = 1, positions scaled by 2; agent 1 is out of view
+    wm = gp.ComponentWorldModel([[0, 1]], n_slots=2, obs_dim=6, tau_in=1, tau_out=1, pos_scale=2.0)
+    x = torch.tensor([[[0.0] * 6, [1.0, 2.0, 3.0, 4.0, 1.0, 0.0]]])  # (B=1, W=2, D): c_0, c_1, m
+    pos = torch.tensor([0.5, 1.0, 9.0, 9.0]).view(1, 1, 1, 2, 2)  # (K, B, τ_out, S, 2) predicted
+    logit = torch.tensor([-3.0, 3.0]).view(1, 1, 1, 2)  # wrong masks: L's cross-entropy would add ~6
+    wm.forward = lambda x, a: (pos, logit)
+    # m_0 ||ĉ_0 - 2 c_0||² = (0.5 - 2)² + (1 - 4)² = 11.25; agent 1 is not scored
+    assert bl.Adversarial(wm).reward(x, torch.zeros(1, 1, dtype=torch.long)).tolist() == [11.25]
 
 
 def test_disagreement_zero_for_identical_members_positive_otherwise():
-    x, a = batch()
+    x, a = seen_batch()
     same = bl.Disagreement(lambda: model(seed=0), n=3)
     assert torch.allclose(same.reward(x, a), torch.zeros(len(x)))
     different = bl.Disagreement(lambda: model(seed=int(torch.randint(100, ()))), n=3)
     assert (different.reward(x, a) > 0).all()
+
+
+def test_disagreement_counts_only_the_outputs_the_loss_scores():
+    x, a = seen_batch()
+    sig = bl.Disagreement(lambda: model(seed=int(torch.randint(100, ()))), n=3)
+    before = sig.reward(x, a)
+    m = sig.members[0].targets(x)[1] * sig.members[0].slot_valid[:, None, None]  # (K, B, τ_out, S) scored
+    g = torch.Generator().manual_seed(0)
+
+    def shifted(forward, noise):
+        def f(x, a):
+            pos, logit = forward(x, a)
+            return pos + noise, logit
+        return f
+
+    def shift_positions(where):  # each member moves its predicted positions at `where` its own way
+        for member in sig.members:
+            member.forward = shifted(member.forward, 10 * torch.randn(*m.shape, 2, generator=g) * where[..., None])
+
+    shift_positions(1 - m)  # agents out of view and padding slots
+    assert torch.allclose(sig.reward(x, a), before)
+    shift_positions(m)  # agents in view
+    assert (sig.reward(x, a) > before + 1).all()
 
 
 def test_rnd_reward_falls_for_a_state_seen_many_times():
@@ -51,8 +88,23 @@ def test_rnd_reward_falls_for_a_state_seen_many_times():
     with torch.no_grad():
         e1, novel = rnd.error(familiar[:1, -1]).item(), rnd.error(x[1:, -1]).mean().item()
     assert e1 < 0.2 * e0 and novel > 3 * e1
-    r = rnd.reward(x, a)  # normalised by the running std of the discounted intrinsic return
+    r = rnd.reward(x, a)
     assert r.shape == (32,) and (r >= 0).all()
+
+
+def test_rnd_reward_is_normalised_once_by_the_reward_scale(monkeypatch):
+    """The controller's reward (the loop's RewardScale over RND's reward) is e / RMS(e) of the raw errors
+    e: Adam-corrected EMA of e², hand-computed here, and nothing else."""
+    rnd, rate = bl.RND(envs.OBS_DIM, seed=0), 0.1
+    e = np.array([4.0, 1.0, 9.0, 0.25, 16.0, 2.0])  # raw ||g(x) - f(x)||², two windows per round
+    rounds = iter(torch.tensor(e, dtype=torch.float32).split(2))
+    monkeypatch.setattr(rnd, "error", lambda obs: next(rounds))
+    x, a = batch(n=2)
+    scale = gp.RewardScale(rate)
+    got = np.concatenate([scale.normalize(rnd.reward(x, a).numpy()) for _ in range(3)])
+    n = np.arange(1, len(e) + 1)
+    weights = np.tril(rate * (1 - rate) ** (n[:, None] - n[None, :]))  # (n, i): weight of e_i² after n rewards
+    assert np.allclose(got, e / np.sqrt(weights @ e ** 2 / (1 - (1 - rate) ** n)), rtol=1e-5)
 
 
 def test_delta_progress_uses_the_model_delta_updates_ago():
@@ -74,6 +126,35 @@ def test_delta_progress_uses_the_model_delta_updates_ago():
                 assert torch.equal(v, want[n]), (delta, k, n)
         r = sig.reward(x, a)
         assert torch.allclose(r, (sig.theta_old.loss(x, a) - wm.loss(x, a)).sum(0))
+
+
+def test_delta_progress_default_group_rate_is_the_clis():
+    assert bl.DeltaProgress(model()).group_rate == bl.Config().group_rate == gp.Config().group_rate
+
+
+def held_tensors(obj):
+    """Every tensor a signal holds: module parameters and buffers, plain tensors, and those in containers."""
+    if isinstance(obj, torch.nn.Module):
+        yield from obj.parameters()
+        yield from obj.buffers()
+    elif isinstance(obj, torch.Tensor):
+        yield obj
+    elif isinstance(obj, dict):
+        for v in obj.values():
+            yield from held_tensors(v)
+    elif isinstance(obj, (list, tuple, deque)):
+        for v in obj:
+            yield from held_tensors(v)
+
+
+@pytest.mark.parametrize("method", bl.METHODS)
+def test_every_signal_lives_on_the_runs_device(method):
+    wm = model().to("meta")  # a device that is not the CPU, without a GPU
+    sig = bl.make_signal(wm, dataclasses.replace(bl.Config(), method=method))
+    if method == "delta":
+        sig.before_update()  # a snapshot of θ_{k-1}
+    held = list(held_tensors(vars(sig)))
+    assert held and all(t.device.type == "meta" for t in held)
 
 
 def small(tmp_path, **kw):

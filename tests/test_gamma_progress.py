@@ -115,10 +115,10 @@ def test_group_progress_is_an_ema_of_each_groups_progress_where_it_is_shown():
 def test_reward_scale_divide_uses_the_running_scale_without_updating_it():
     scale = gp.RewardScale(0.5)
     assert np.allclose(scale.divide(np.array([3.0])), [3.0])  # nothing seen yet: unchanged
-    scale.normalize(np.array([2.0, 4.0]))  # sq: 4 -> 4 + 0.5 (16 - 4) = 10
-    assert scale.sq == pytest.approx(10.0)
-    assert np.allclose(scale.divide(np.array([1.0])), [1 / np.sqrt(10.0)], atol=1e-6)
-    assert scale.sq == pytest.approx(10.0)
+    scale.normalize(np.array([2.0, 4.0]))  # sq: 0 -> 0.5 · 4 = 2 -> 2 + 0.5 (16 - 2) = 9; / (1 - 0.5²) = 12
+    assert scale.sq == pytest.approx(9.0)
+    assert np.allclose(scale.divide(np.array([1.0])), [1 / np.sqrt(12.0)], atol=1e-6)
+    assert scale.sq == pytest.approx(9.0) and scale.n == 2
 
 
 def test_loss_formula_and_masking():
@@ -355,11 +355,22 @@ def test_attention_differential():
 def test_reward_scale_divides_by_running_rms():
     r = np.array([2.0, -2.0, 4.0, 1.0])
     out = gp.RewardScale(0.5).normalize(r.copy())
-    sq = [4.0, 4.0, 4.0 + 0.5 * (16 - 4.0), 10.0 + 0.5 * (1 - 10.0)]  # EMA of r², started at r_0²
-    assert np.allclose(out, r / np.sqrt(sq))
+    sq = np.array([2.0, 2.0 + 0.5 * (4 - 2.0), 3.0 + 0.5 * (16 - 3.0), 9.5 + 0.5 * (1 - 9.5)])  # EMA of r² from 0
+    assert np.allclose(out, r / np.sqrt(sq / (1 - 0.5 ** np.arange(1, 5))))  # Adam's bias correction
     big = gp.RewardScale(0.01).normalize(1000.0 * r)
     assert np.allclose(big, gp.RewardScale(0.01).normalize(r))  # scale-free
     assert np.array_equal(gp.RewardScale(0.0).normalize(r), r)  # off
+
+
+def test_reward_scale_divides_the_first_rewards_by_their_own_rms():
+    rate = gp.Config().reward_norm
+    assert gp.RewardScale(rate).normalize(np.array([-3.0])).tolist() == pytest.approx([-1.0])  # r / |r|
+    # after a zero reward (γ-Progress's first round, where θ_old = θ_new) the scale is the RMS of both,
+    # |r| / √2, not the uncorrected EMA's √rate |r| (a reward ~32x too large)
+    assert gp.RewardScale(rate).normalize(np.array([0.0, 3.0]))[1] == pytest.approx(np.sqrt(2), rel=1e-3)
+    # nor is it the first reward's alone: ~ the RMS of all rewards so far while n << 1 / rate
+    out = gp.RewardScale(rate).normalize(np.array([10.0, 1.0, 1.0, 1.0]))
+    assert out[-1] == pytest.approx(1 / np.sqrt(103 / 4), rel=1e-2)
 
 
 def test_gaze_habits():
