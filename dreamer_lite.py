@@ -9,9 +9,9 @@ losses and the actor-critic update from here; none of them reads a config or glo
   RSSM (any embedding in), WorldModel(encoder, decoder, rssm, ...) with .loss and .imagine, kl_losses,
   TwoHot, symlog/symexp, mlp, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
 
-Run:  python dreamer_lite.py --env CartPole-v1
-      python dreamer_lite.py --env CartPole-v1 --train_ratio 1024 --imag_cont prob --compile --threads 2  (reaches 450)
-      python dreamer_lite.py --env VoxelMine-v0 --task stone
+Run:  python dreamer_lite.py --env CartPole-v1  (its defaults: train ratio 1024, imagined continue probabilities)
+      python dreamer_lite.py --env VoxelMine-v0 --task diamond --steps 40000 --ladder_episodes 200  (a Table 1 row)
+      python dreamer_lite.py --env CartPole-v1 --profile 30 --threads 2  (where one update's time goes)
 """
 import argparse
 import collections
@@ -988,9 +988,9 @@ def validate(cfg: Config) -> None:
     if cfg.env.startswith("VoxelMine"):
         import envs
         envs.check_eval_worlds(cfg.ladder_seed, "ladder_seed")
-    if (min(cfg.train_ratio, cfg.imag_starts, cfg.eval_every, cfg.ladder_episodes) < 0
+    if (min(cfg.train_ratio, cfg.imag_starts, cfg.eval_every, cfg.ladder_episodes, cfg.profile) < 0
             or min(cfg.layers, cfg.eval_episodes) < 1):
-        raise ValueError("train_ratio, imag_starts, eval_every and ladder_episodes must be >= 0, "
+        raise ValueError("train_ratio, imag_starts, eval_every, ladder_episodes and profile must be >= 0, "
                          "layers and eval_episodes >= 1")
 
 

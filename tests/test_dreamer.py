@@ -653,6 +653,8 @@ def test_bad_config_rejected():
         dl.validate(tiny(prefill=4, seq_len=8))
     with pytest.raises(ValueError, match="imag_starts"):
         dl.validate(tiny(imag_starts=-1))
+    with pytest.raises(ValueError, match="profile"):
+        dl.validate(tiny(profile=-2))
     with pytest.raises(ValueError, match="device"):
         dl.pick_device("tpu")
 
@@ -755,6 +757,47 @@ def test_bench_update_cost_all_starts_against_128():
         ms[starts] = (time.perf_counter() - t0) / 15 * 1000
     print(f"\nms per update, one thread: all 512 starts {ms[0]:.0f}, 128 starts {ms[128]:.0f}")
     assert ms[128] < ms[0]
+
+
+@pytest.mark.bench
+@pytest.mark.skipif(not os.environ.get("DREAMER_BEFORE"), reason="set DREAMER_BEFORE=<an older dreamer_lite.py>")
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "VoxelMine-v0"])
+def test_bench_update_cost_against_an_older_version(env_id):
+    """ms per update at the env's defaults (ENV_DEFAULTS), this dreamer_lite.py against an older copy
+    (DREAMER_BEFORE), interleaved update by update on the same replayed batches, 2 threads; medians."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("dreamer_lite_before", os.environ["DREAMER_BEFORE"])
+    before = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(before)
+    torch.set_num_threads(2)
+    cfg = dl.parse_config(["--env", env_id, "--task", "diamond"])
+    env = dl.make_vector_env(cfg)
+    rng = np.random.default_rng(0)
+    replay, (obs, _) = dl.Replay(1_000, 1, rng), env.reset(seed=0)
+    for t in range(600):
+        a = rng.integers(env.single_action_space.n, size=1)
+        replay.add(dl.make_row(obs, a, np.zeros(1), np.array([t == 0]), np.zeros(1, bool), env.single_action_space.n))
+        obs, *_ = env.step(a)
+    agents = {}
+    for name, mod in (("before", before), ("now", dl)):
+        torch.manual_seed(0)
+        agents[name] = mod.Agent(env.single_observation_space, env.single_action_space.n,
+                                 mod.Config(**{k: v for k, v in dataclasses.asdict(cfg).items()
+                                               if k in {f.name for f in dataclasses.fields(mod.Config)}}),
+                                 torch.device("cpu"))
+    ms = {name: [] for name in agents}
+    for i in range(33):
+        batch = dl.to_torch(replay.sample(cfg.batch_size, cfg.seq_len), env.single_observation_space, "cpu")
+        for name, agent in agents.items():
+            t0 = time.perf_counter()
+            agent.update(batch)
+            if i >= 3:
+                ms[name].append(1000 * (time.perf_counter() - t0))
+    med = {name: float(np.median(v)) for name, v in ms.items()}
+    print(f"\n{env_id} defaults, 2 threads, ms per update: before {med['before']:.1f}, now {med['now']:.1f}, "
+          f"{med['before'] / med['now']:.2f}x")
+    torch.set_num_threads(1)
+    assert med["now"] < med["before"]
 
 
 @pytest.mark.bench
