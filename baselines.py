@@ -1,12 +1,13 @@
 """Curiosity baselines of the AWML paper (Kim et al., ICML 2020), and the comparison sweep.
 
-Read with the AWML paper (arXiv:2007.07853), Section 6, Tables 1-2, Figures 3-4 (the baselines'
-formulas are the paper's Appendix C, which is missing: each class names its original source).
+Read with the AWML paper (arXiv:2007.07853), Section 6, Tables 1-2, Figures 3-4 and Section 7's Figure 5a
+(the baselines' formulas are the paper's Appendix C, which is missing: each class names its original source).
 Every method runs gamma_progress.train (Algorithm 1) with the same world model and only swaps the
 curiosity signal, so validation losses are comparable.
 
 Run: python baselines.py --method rnd                       (one run, same flags as gamma_progress.py)
      python baselines.py compare --quick --workers 2        (methods x worlds x behaviours x seeds)
+     python baselines.py compare --preset full --workers 2  (all 8 behaviours of both worlds, 3 seeds, 20,000 steps)
      python baselines.py ladder                             (Algorithm 1 as printed -> our defaults, row by row)
 """
 import argparse
@@ -240,12 +241,22 @@ def run_one(cfg):
 
 # -- the comparison sweep (Section 6) -----------------------------------------------------------------
 
-SWEEP_PRESETS = {  # --quick: both worlds, 2 animate behaviours, all 6 methods, 3 seeds, reduced steps
+SWEEP_PRESETS = {  # quick: 2 animate behaviours, deterministic, 3 seeds, reduced steps; full: the paper's 8 behaviours
+    # (4 animate x deterministic/stochastic, Table 2's denominators) at laptop scale; paper: its 10 seeds and steps
     "quick": dict(methods=METHODS, worlds=("mixture", "noise"), animates=("chasing", "reaching"), variants=("det",),
                   seeds=3, steps=10_000),
+    "full": dict(methods=METHODS, worlds=("mixture", "noise"), animates=envs.ANIMATE, variants=("det", "stoch"),
+                 seeds=3, steps=gp.Config.steps),
     "paper": dict(methods=METHODS, worlds=("mixture", "noise"), animates=envs.ANIMATE, variants=("det", "stoch"),
                   seeds=10, steps=gp.PRESETS["paper"]["steps"]),
 }
+SWEEP_FLAGS = ("methods", "worlds", "animates", "variants", "seeds", "steps")  # each overrides its preset value
+
+
+def sweep_out(preset):
+    """Default sweep folder: runs/baselines/compare for quick (and sweeps given flag by flag), compare_<preset>
+    otherwise, so presets with other steps never meet each other's runs."""
+    return os.path.join("runs", "baselines", "compare" if preset == "quick" else f"compare_{preset}")
 
 
 def sweep_configs(sweep_dir, methods, worlds, animates, variants, seeds, steps, **overrides):
@@ -402,12 +413,21 @@ def load_results(configs):
             summary = json.load(f)
         with open(os.path.join(d, "metrics.csv")) as f:
             rows = list(csv.DictReader(f))
+        seen = np.load(os.path.join(d, "seen.npy"))
         results.append(dict(method=c.method, world=c.world, behavior=c.animate + ("-stoch" if c.stochastic else ""),
                             seed=c.seed, final_loss=summary[f"final_val_{c.animate}"], ratio=summary["animate_noise_ratio"],
-                            share=summary[f"share_q3_{c.animate}"],
+                            inanimate_ratio=animate_inanimate_ratio(seen), share=summary[f"share_q3_{c.animate}"],
                             curve=([int(r["step"]) for r in rows], [float(r[f"val_{c.animate}"]) for r in rows]),
-                            seen=np.load(os.path.join(d, "seen.npy"))))
+                            seen=seen))
     return results
+
+
+def animate_inanimate_ratio(seen):
+    """Table 2's attention ratio: steps with the animate quadrant (3) in view over the mean steps per inanimate
+    quadrant (0-2). seen (T,) visible quadrant per step (-1: none) -> float."""
+    # Section 6: "average animate/inanimate ratio" in both worlds, inanimate = static, periodic, noise (Figure 1)
+    counts = np.bincount(seen[seen >= 0], minlength=4)  # (4,) steps per quadrant in view
+    return float(counts[3] / max(counts[:3].mean(), 1))  # Noise world: 3 x Figure 4's animate/noise, same verdicts
 
 
 def _group(results, **match):
@@ -433,16 +453,16 @@ def table1(results):
 
 def table2(results):
     """Table 2: per method, the fraction of behaviours with attentional indifference (Mixture world: the
-    mean animate/noise attention ratio within 2 std of Random's) and with white-noise fixation (Noise
-    world: more than 2 std below Random's); std over Random's seeds."""
+    mean animate/inanimate attention ratio within 2 std of Random's) and with white-noise fixation (Noise
+    world: more than 2 std below Random's); std over Random's seeds (Section 6)."""
     out = {}
     for method in dict.fromkeys(r["method"] for r in results):
         fails = {}
         for world, kind in (("mixture", "indifference"), ("noise", "fixation")):
             hits, n = 0, 0
             for beh in dict.fromkeys(r["behavior"] for r in _group(results, world=world)):
-                base = [r["ratio"] for r in _group(results, world=world, behavior=beh, method="random")]
-                mine = [r["ratio"] for r in _group(results, world=world, behavior=beh, method=method)]
+                base = [r["inanimate_ratio"] for r in _group(results, world=world, behavior=beh, method="random")]
+                mine = [r["inanimate_ratio"] for r in _group(results, world=world, behavior=beh, method=method)]
                 if not base or not mine:
                     continue
                 mu, sd, m = np.mean(base), np.std(base), np.mean(mine)
@@ -461,22 +481,25 @@ PAPER_TABLE2 = {"gamma": ("0/8", "0/8"), "delta": ("7/8", "0/8"), "rnd": ("2/8",
 
 def behaviour_table(results):
     """Per world x behaviour x method: mean and s.e. over seeds of the final animate validation loss
-    (mean of the last 5 evaluations), the animate/noise attention ratio and the animate share of steps."""
-    lines = ["| world | behaviour | method | final animate val loss | animate/noise attention | animate share |",
-             "|---|---|---|---|---|---|"]
+    (mean of the last 5 evaluations), the animate/noise attention ratio (Figure 4), the animate share of
+    steps and the animate/inanimate ratio (Table 2)."""
+    lines = ["| world | behaviour | method | final animate val loss | animate/noise attention | animate share "
+             "| animate/inanimate |", "|---|---|---|---|---|---|---|"]
     for world in dict.fromkeys(r["world"] for r in results):
         for beh in dict.fromkeys(r["behavior"] for r in _group(results, world=world)):
             for m in dict.fromkeys(r["method"] for r in results):
                 runs = _group(results, world=world, behavior=beh, method=m)
                 if runs:
-                    lines.append(f"| {world} | {beh} | {m} | " + " | ".join(mean_se_cells(runs)) + " |")
+                    cells = mean_se_cells(runs, ("final_loss", "ratio", "share", "inanimate_ratio"))
+                    lines.append(f"| {world} | {beh} | {m} | " + " | ".join(cells) + " |")
     return lines
 
 
-def mean_se_cells(runs):
-    """'mean ± s.e.' over runs of the final animate validation loss, animate/noise ratio and animate share."""
+def mean_se_cells(runs, keys=("final_loss", "ratio", "share")):
+    """'mean ± s.e.' over runs of each key (default: final animate validation loss, animate/noise ratio, animate
+    share)."""
     cells = []
-    for key in ("final_loss", "ratio", "share"):
+    for key in keys:
         v = [r[key] for r in runs]
         se = np.std(v, ddof=1) / np.sqrt(len(v)) if len(v) > 1 else float("nan")
         cells.append(f"{np.mean(v):.3f} ± {se:.3f}")
@@ -546,6 +569,69 @@ def plot_sweep(results, sweep_dir):
         fig.tight_layout()
         fig.savefig(os.path.join(sweep_dir, f"{fig_name}.png"), dpi=100)
         plt.close(fig)
+
+
+# -- Figure 5a: attention by behaviour class beside human gaze (Section 7) --------------------------------
+
+# Figure 5a's pilot study (Section 7: twelve adults' gaze on static, periodic, animate and noise robots), shares as
+# given by De Freitas et al. (J. Vision); the paper's text prints neither the shares nor that reference.
+HUMAN_SHARES = {"animate": 0.55, "noise": 0.24, "periodic": 0.14, "static": 0.07}
+
+
+def class_shares(seen, world="mixture"):
+    """Share of each behaviour class (HUMAN_SHARES' keys) among the steps with a behaviour in view, so the
+    shares sum to 1 as gaze fixations do. seen (T,) visible quadrant per step (-1: none) -> {class: share}."""
+    counts = np.bincount(seen[seen >= 0], minlength=4)  # (4,) steps per quadrant in view
+    cls = np.array(["animate" if b == "{animate}" else b for b in envs.WORLDS[world]])  # (4,) class of quadrant k
+    return {c: float(counts[cls == c].sum() / max(counts.sum(), 1)) for c in HUMAN_SHARES}
+
+
+def total_variation(p, q):
+    """TV(p, q) = ½ Σ_c |p_c - q_c| over the classes of HUMAN_SHARES; p, q {class: share}."""
+    return 0.5 * sum(abs(p[c] - q[c]) for c in HUMAN_SHARES)
+
+
+def figure5a(results):
+    """Per method: mean class_shares over its Mixture-world runs (behaviours x variants x seeds) and the
+    total-variation distance of that mean to HUMAN_SHARES. -> {method: (shares, tv)}."""
+    out = {}
+    for m in dict.fromkeys(r["method"] for r in results):
+        runs = [class_shares(r["seen"]) for r in _group(results, world="mixture", method=m)]
+        if runs:
+            shares = {c: float(np.mean([s[c] for s in runs])) for c in HUMAN_SHARES}
+            out[m] = (shares, total_variation(shares, HUMAN_SHARES))
+    return out
+
+
+def figure5a_markdown(rows):
+    """figure5a's rows as a Markdown table, the human shares first."""
+    head = "| " + " | ".join(HUMAN_SHARES) + " |"
+    lines = ["Figure 5a: attention share by behaviour class, Mixture world (of the steps with a behaviour in view), "
+             "beside human gaze (Section 7's pilot study)", "", "| method " + head + " TV distance to human |",
+             "|---" * (len(HUMAN_SHARES) + 2) + "|",
+             "| human | " + " | ".join(f"{v:.3f}" for v in HUMAN_SHARES.values()) + " | 0 |"]
+    for m, (shares, tv) in rows.items():
+        lines.append(f"| {m} | " + " | ".join(f"{shares[c]:.3f}" for c in HUMAN_SHARES) + f" | {tv:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_figure5a(rows, path):
+    """Figure 5a: per behaviour class, the human bar and one bar per method (TV distance in the legend)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    bars = {"human": HUMAN_SHARES, **{f"{m} (TV {tv:.2f})": shares for m, (shares, tv) in rows.items()}}
+    width, x = 0.8 / len(bars), np.arange(len(HUMAN_SHARES))
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for i, (label, shares) in enumerate(bars.items()):
+        ax.bar(x + i * width, [shares[c] for c in HUMAN_SHARES], width, label=label,
+               color="black" if label == "human" else None)
+    ax.set_xticks(x + 0.4 - width / 2, list(HUMAN_SHARES))
+    ax.set(ylabel="share of steps in view", title="Mixture world attention and human gaze (Figure 5a)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def require_fresh(parser, configs):
@@ -622,52 +708,72 @@ def ladder_main(argv):
     return md
 
 
-def compare_main(argv):
+def compare_parser():
     p = argparse.ArgumentParser(prog="python baselines.py compare", description="The AWML comparison sweep: runs, "
-                                "Tables 1-2 (tables.md) and Figures 3-4 (figure3.png, figure4.png) in --out.")
-    p.add_argument("--quick", action="store_true", help="preset: " + json.dumps(SWEEP_PRESETS["quick"]))
-    p.add_argument("--paper", action="store_true", help="preset: 8 behaviours x 2 worlds x 6 methods x 10 seeds")
+                                "Tables 1-2 and Figure 5a's shares (tables.md), Figures 3-4 and 5a (figure3.png, "
+                                "figure4.png, figure5a.png) in --out.")
+    preset = p.add_mutually_exclusive_group()
+    preset.add_argument("--preset", choices=tuple(SWEEP_PRESETS), help="; ".join(
+        f"{k}: " + json.dumps(v) for k, v in SWEEP_PRESETS.items()))
+    preset.add_argument("--quick", action="store_const", dest="preset", const="quick", help="--preset quick")
+    preset.add_argument("--paper", action="store_const", dest="preset", const="paper", help="--preset paper")
     p.add_argument("--methods", nargs="+", choices=METHODS, help="methods (random is needed for the tables)")
     p.add_argument("--worlds", nargs="+", choices=tuple(envs.WORLDS), help="worlds")
     p.add_argument("--animates", nargs="+", choices=envs.ANIMATE, help="animate behaviours")
-    p.add_argument("--variants", nargs="+", choices=("det", "stoch"), help="deterministic and/or stochastic")
+    p.add_argument("--variants", nargs="+", choices=("det", "stoch"), help="deterministic and/or stochastic behaviours "
+                   "(stochastic runs live in <world>_<animate>_stoch_s<seed>)")
     p.add_argument("--seeds", type=int, help="seeds 0..N-1 per cell")
     p.add_argument("--steps", type=int, help="env steps per run")
     p.add_argument("--eval-every", type=int, default=1000, help="steps between evaluations in each run")
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
     p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                    help="run the pool on Ray (a local instance, or the cluster at ADDRESS); needs `pip install ray`")
-    p.add_argument("--out", default="runs/baselines/compare", help="sweep folder")
+    p.add_argument("--out", help="sweep folder (default: runs/baselines/compare, or compare_<preset> for --preset "
+                   "full and paper)")
     p.add_argument("--no-run", action="store_true", help="only aggregate the runs that have finished")
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
                    help="Config fields for every run of the sweep, e.g. --set update_every=1 reward_norm=0")
+    return p
+
+
+def sweep_spec(p, args):
+    """The sweep's axes: the preset's (quick when none is given), each replaced by its flag where given."""
+    if args.preset is None and not all(getattr(args, k) for k in ("methods", "worlds", "animates", "seeds", "steps")):
+        p.error("give --preset (or --quick, --paper), or all of --methods --worlds --animates --seeds --steps")
+    spec = dict(SWEEP_PRESETS[args.preset or "quick"])
+    spec.update({k: getattr(args, k) for k in SWEEP_FLAGS if getattr(args, k)})
+    if "random" not in spec["methods"]:
+        p.error("the tables are ratios to Random: include 'random' in --methods")
+    if spec["seeds"] < 1 or spec["steps"] < 1 or args.workers < 1:
+        p.error("--seeds, --steps and --workers must be >= 1")
+    return spec
+
+
+def compare_main(argv):
+    p = compare_parser()
     args = p.parse_args(argv)
     try:
         sets = parse_sets(args.set)
     except ValueError as e:
         p.error(str(e))
-    spec = dict(SWEEP_PRESETS["paper" if args.paper else "quick"])
-    if not (args.quick or args.paper) and not all(getattr(args, k) for k in ("methods", "worlds", "animates", "seeds", "steps")):
-        p.error("give --quick, --paper, or all of --methods --worlds --animates --seeds --steps")
-    for k in ("methods", "worlds", "animates", "variants", "seeds", "steps"):
-        if getattr(args, k):
-            spec[k] = getattr(args, k)
-    if "random" not in spec["methods"]:
-        p.error("the tables are ratios to Random: include 'random' in --methods")
-    if spec["seeds"] < 1 or spec["steps"] < 1 or args.workers < 1:
-        p.error("--seeds, --steps and --workers must be >= 1")
-    configs = sweep_configs(args.out, eval_every=min(args.eval_every, spec["steps"]), **spec, **sets)
+    spec = sweep_spec(p, args)
+    out = args.out or sweep_out(args.preset or "quick")
+    configs = sweep_configs(out, eval_every=min(args.eval_every, spec["steps"]), **spec, **sets)
     require_fresh(p, configs)
     if not args.no_run:
         run_sweep(configs, args.workers, args.ray)
     results = load_results(configs)
     print(f"aggregating {len(results)} of {len(configs)} runs")
-    md = tables_markdown(results)
-    with open(os.path.join(args.out, "tables.md"), "w") as f:
+    human = figure5a(results)
+    md = tables_markdown(results) + ("\n" + figure5a_markdown(human) if human else "")
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "tables.md"), "w") as f:
         f.write(md)
-    plot_sweep(results, args.out)
+    plot_sweep(results, out)
+    if human:
+        plot_figure5a(human, os.path.join(out, "figure5a.png"))
     print(md)
-    print(f"wrote {args.out}/tables.md, figure3.png, figure4.png")
+    print(f"wrote {out}/tables.md, figure3.png, figure4.png" + (", figure5a.png" if human else ""))
 
 
 # -- main ----------------------------------------------------------------------------------------------

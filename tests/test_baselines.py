@@ -1,5 +1,5 @@
-"""Curiosity baselines on hand-made cases, the sweep (runs, skipping, files) and Tables 1-2 aggregation;
-benchmarks (-m bench) for γ-Progress against random gaze and for its speed."""
+"""Curiosity baselines on hand-made cases, the sweep (presets, runs, skipping, files), Tables 1-2 and Figure 5a
+aggregation; benchmarks (-m bench) for γ-Progress against random gaze and for its speed."""
 import dataclasses
 import json
 import importlib.util
@@ -172,9 +172,9 @@ def test_random_never_updates_the_controller(tmp_path, monkeypatch):
     assert len(calls) > 50
 
 
-def fake(method, world, behavior, seed, final_loss, ratio):
+def fake(method, world, behavior, seed, final_loss, ratio, inanimate_ratio=None):
     return dict(method=method, world=world, behavior=behavior, seed=seed, final_loss=final_loss, ratio=ratio,
-                share=ratio / 10)
+                share=ratio / 10, inanimate_ratio=ratio if inanimate_ratio is None else inanimate_ratio)
 
 
 def test_tables_on_synthetic_results():
@@ -194,15 +194,83 @@ def test_tables_on_synthetic_results():
     assert t2["random"] == {"indifference": (1, 1), "fixation": (0, 1)}
     md = bl.tables_markdown(res)
     assert "| gamma | 3.00 (1.00) [7.83] | 0.50 (0.00) [13.79] |" in md
-    assert "| mixture | chasing | gamma | 0.750 ± 0.250 | 2.050 ± 0.950 | 0.205 ± 0.095 |" in md
+    assert "| mixture | chasing | gamma | 0.750 ± 0.250 | 2.050 ± 0.950 | 0.205 ± 0.095 | 2.050 ± 0.950 |" in md
+
+
+def test_animate_inanimate_ratio_divides_by_the_mean_inanimate_quadrant():
+    seen = np.array([3] * 6 + [0] * 3 + [1] * 3 + [2] * 6 + [-1] * 2)  # animate 6, static 3, periodic 3, noise 6
+    assert bl.animate_inanimate_ratio(seen) == pytest.approx(6 / ((3 + 3 + 6) / 3))  # 1.5; animate/noise is 1.0
+    assert bl.animate_inanimate_ratio(np.array([3, 3, -1])) == 2.0  # no inanimate step: divided by 1 step
+
+
+def test_table2_rules_read_the_animate_inanimate_ratio_within_and_beyond_2_std():
+    """Random's animate/inanimate ratio is 1.1 ± 0.1 (std) in every cell; the animate/noise ratio (Figure 4)
+    says the opposite of it in each cell, so a rule reading that one gets other counts."""
+    res = []
+    for world in ("mixture", "noise"):
+        for beh in ("chasing", "reaching", "peekaboo"):
+            res += [fake("random", world, beh, s, 1.0, r) for s, r in enumerate((1.0, 1.2))]
+    cells = {("mixture", "chasing"): ((1.2, 1.3), 5.0),  # mean 1.25: within 1.1 ± 0.2 -> indifferent
+             ("mixture", "reaching"): ((1.15, 1.25), 6.0),  # 1.20: within -> indifferent
+             ("mixture", "peekaboo"): ((1.3, 1.4), 1.1),  # 1.35: beyond -> not indifferent
+             ("noise", "chasing"): ((0.8, 0.9), 1.1),  # 0.85 < 1.1 - 0.2 -> fixation
+             ("noise", "reaching"): ((0.9, 1.0), 0.5),  # 0.95: not 2 std below -> no fixation
+             ("noise", "peekaboo"): ((0.7, 0.9), 1.0)}  # 0.80 -> fixation
+    for (world, beh), (inanimate, ratio) in cells.items():
+        res += [fake("gamma", world, beh, s, 1.0, ratio, v) for s, v in enumerate(inanimate)]
+    t2 = bl.table2(res)
+    assert t2["gamma"] == {"indifference": (2, 3), "fixation": (2, 3)}
+    assert t2["random"] == {"indifference": (3, 3), "fixation": (0, 3)}
+
+
+def test_full_preset_is_8_behaviours_of_both_worlds_and_flags_override_it(tmp_path):
+    p = bl.compare_parser()
+    spec = bl.sweep_spec(p, p.parse_args(["--preset", "full"]))
+    configs = bl.sweep_configs(str(tmp_path), **spec)
+    assert len(configs) == 6 * 2 * 4 * 2 * 3 == 288
+    assert {c.steps for c in configs} == {20_000} and {c.seed for c in configs} == {0, 1, 2}
+    assert {c.method for c in configs} == set(bl.METHODS)
+    dirs = [bl.run_dir(c) for c in configs]
+    assert len(set(dirs)) == len(dirs)  # deterministic and stochastic runs never share a folder
+    assert os.path.join(str(tmp_path), "rnd", "noise_peekaboo_s2") in dirs  # the deterministic names as before
+    assert os.path.join(str(tmp_path), "rnd", "noise_peekaboo_stoch_s2") in dirs
+    res = [fake(c.method, c.world, c.animate + ("-stoch" if c.stochastic else ""), c.seed, 1.0, 1.0 + c.seed)
+           for c in configs]
+    assert all(cell[1] == 8 for t in bl.table2(res).values() for cell in t.values())  # Table 2's "out of eight"
+    small_spec = bl.sweep_spec(p, p.parse_args(["--preset", "full", "--seeds", "1", "--methods", "gamma", "random",
+                                                "--variants", "stoch"]))
+    assert (small_spec["seeds"], small_spec["methods"], small_spec["variants"], small_spec["steps"]) == \
+        (1, ["gamma", "random"], ["stoch"], 20_000)
+    assert bl.sweep_out("full") != bl.sweep_out("quick") == os.path.join("runs", "baselines", "compare")
+    with pytest.raises(SystemExit):
+        p.parse_args(["--preset", "full", "--quick"])
+
+
+def test_class_shares_and_total_variation_on_a_hand_made_seen():
+    seen = np.array([3, 3, 3, -1, 2, 1, 0, 3, 2, -1])  # 8 steps in view: animate 4, noise 2, periodic 1, static 1
+    shares = bl.class_shares(seen)
+    assert shares == pytest.approx({"animate": 0.5, "noise": 0.25, "periodic": 0.125, "static": 0.125})
+    # ½ (|0.5 - 0.55| + |0.25 - 0.24| + |0.125 - 0.14| + |0.125 - 0.07|) = ½ 0.13
+    assert bl.total_variation(shares, bl.HUMAN_SHARES) == pytest.approx(0.065)
+    assert bl.class_shares(np.array([0, 1, 3]), world="noise") == pytest.approx(
+        {"animate": 1 / 3, "noise": 2 / 3, "periodic": 0.0, "static": 0.0})
+    res = [dict(method="gamma", world="mixture", seen=seen), dict(method="gamma", world="mixture", seen=np.full(4, 3)),
+           dict(method="gamma", world="noise", seen=np.full(5, 2))]  # the Noise world's run is not counted
+    shares, tv = bl.figure5a(res)["gamma"]
+    assert shares == pytest.approx({"animate": 0.75, "noise": 0.125, "periodic": 0.0625, "static": 0.0625})
+    assert tv == pytest.approx(0.5 * (0.2 + 0.115 + 0.0775 + 0.0075))
+    md = bl.figure5a_markdown(bl.figure5a(res))
+    assert "| human | 0.550 | 0.240 | 0.140 | 0.070 | 0 |" in md and "| gamma | 0.750 | 0.125 |" in md
+    assert "| 0.200 |" in md
 
 
 def test_tiny_sweep_writes_tables_and_skips_done_runs(tmp_path, capsys):
     argv = ["--methods", "random", "adversarial", "--worlds", "mixture", "--animates", "chasing", "--seeds", "2",
             "--steps", "300", "--eval-every", "100", "--workers", "2", "--out", str(tmp_path)]
     bl.compare_main(argv)
-    for f in ("tables.md", "figure3.png", "figure4.png"):
+    for f in ("tables.md", "figure3.png", "figure4.png", "figure5a.png"):
         assert (tmp_path / f).exists()
+    assert "| human | 0.550 |" in (tmp_path / "tables.md").read_text()
     assert os.path.exists(tmp_path / "adversarial" / "mixture_chasing_s1" / "summary.json")
     assert "0 runs done, 4 to go" in capsys.readouterr().out
     bl.compare_main(argv)
