@@ -24,13 +24,15 @@ def readme_text():
 
 
 def within_limit(text, limit=MAX_CHARS):
-    return len(text) <= limit
+    """Counted in UTF-8 bytes, the stricter count (Greek letters and arrows take two or three)."""
+    return len(text.encode("utf-8")) <= limit
 
 
 def test_readme_is_at_most_25000_characters():
     text = readme_text()
-    assert within_limit(text), f"README.md has {len(text):,} characters, more than {MAX_CHARS:,}"
+    assert within_limit(text), f"README.md has {len(text.encode()):,} bytes, more than {MAX_CHARS:,}"
     assert not within_limit("x" * (MAX_CHARS + 1))
+    assert not within_limit("γ" * (MAX_CHARS // 2 + 1))  # fewer characters than the limit, more bytes
 
 
 # -- (b) every flag of a README command exists -------------------------------------------------------
