@@ -422,11 +422,16 @@ def load_results(configs):
     return results
 
 
+def quadrant_counts(seen):
+    """seen (T,) visible quadrant per step (-1: none) -> (4,) steps each quadrant was in view."""
+    return np.bincount(seen[seen >= 0], minlength=4)
+
+
 def animate_inanimate_ratio(seen):
     """Table 2's attention ratio: steps with the animate quadrant (3) in view over the mean steps per inanimate
     quadrant (0-2). seen (T,) visible quadrant per step (-1: none) -> float."""
     # Section 6: "average animate/inanimate ratio" in both worlds, inanimate = static, periodic, noise (Figure 1)
-    counts = np.bincount(seen[seen >= 0], minlength=4)  # (4,) steps per quadrant in view
+    counts = quadrant_counts(seen)  # (4,)
     return float(counts[3] / max(counts[:3].mean(), 1))  # Noise world: 3 x Figure 4's animate/noise, same verdicts
 
 
@@ -581,7 +586,7 @@ HUMAN_SHARES = {"animate": 0.55, "noise": 0.24, "periodic": 0.14, "static": 0.07
 def class_shares(seen, world="mixture"):
     """Share of each behaviour class (HUMAN_SHARES' keys) among the steps with a behaviour in view, so the
     shares sum to 1 as gaze fixations do. seen (T,) visible quadrant per step (-1: none) -> {class: share}."""
-    counts = np.bincount(seen[seen >= 0], minlength=4)  # (4,) steps per quadrant in view
+    counts = quadrant_counts(seen)  # (4,)
     cls = np.array(["animate" if b == "{animate}" else b for b in envs.WORLDS[world]])  # (4,) class of quadrant k
     return {c: float(counts[cls == c].sum() / max(counts.sum(), 1)) for c in HUMAN_SHARES}
 

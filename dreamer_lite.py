@@ -511,8 +511,8 @@ def kl_losses(post_logits: torch.Tensor, prior_logits: torch.Tensor, groups: int
     """KL balancing with free bits: (..., stoch) posterior and prior logits -> (L_dyn, L_rep), each (...).
 
     Both losses have the value KL[q || p]; they differ only in where the gradient stops, so the two
-    distributions and their logs are computed once and each loss detaches its own half. Below `free_nats` each loss is the constant free_nats
-    with zero gradient."""
+    distributions and their logs are computed once and each loss detaches its own half. Below `free_nats`
+    each loss is the constant free_nats with zero gradient."""
     shape = (*post_logits.shape[:-1], groups, -1)
     q = categorical_probs(post_logits.reshape(shape), unimix)  # (..., groups, classes) posterior
     p = categorical_probs(prior_logits.reshape(shape), unimix)  # prior
@@ -1300,6 +1300,19 @@ def plot_open_loop(agent: Agent, cfg: Config, png_path: str, max_len: int = 100)
 
 
 # -- profile of one update ------------------------------------------------------------------------
+def random_replay(envs: gym.vector.VectorEnv, cfg: Config, steps: int, rng: np.random.Generator) -> Replay:
+    """A Replay of `steps` uniform-random steps per env on training worlds (what prefill collects)."""
+    n, num_actions = cfg.num_envs, envs.single_action_space.n
+    replay, (obs, _) = Replay(steps, n, rng), envs.reset(seed=train_seeds(cfg, 0))
+    first, prev = np.ones(n, bool), np.zeros(n, int)
+    for _ in range(steps):
+        a = rng.integers(0, num_actions, n)
+        obs_next, _, term, trunc, _ = envs.step(a)
+        replay.add(make_row(obs, prev, np.zeros(n), first, np.zeros(n, bool), num_actions))
+        obs, prev, first = obs_next, a, term | trunc
+    return replay
+
+
 def profile_update(cfg: Config, warmup: int = 3) -> dict:
     """Time cfg.profile updates at cfg's settings on a replay of random-policy steps, phase by phase.
 
@@ -1314,15 +1327,7 @@ def profile_update(cfg: Config, warmup: int = 3) -> dict:
     device, rng = pick_device(cfg.device), np.random.default_rng(cfg.seed)
     envs = make_vector_env(cfg)
     agent = Agent(envs.single_observation_space, envs.single_action_space.n, cfg, device)
-    replay = Replay(max(cfg.prefill, cfg.seq_len), cfg.num_envs, rng)
-    obs, _ = envs.reset(seed=train_seeds(cfg, 0))
-    first = np.ones(cfg.num_envs, bool)
-    prev = np.zeros(cfg.num_envs, int)
-    for _ in range(replay.capacity):
-        a = rng.integers(0, agent.num_actions, cfg.num_envs)
-        obs_next, reward, term, trunc, _ = envs.step(a)
-        replay.add(make_row(obs, prev, np.zeros(cfg.num_envs), first, np.zeros(cfg.num_envs, bool), agent.num_actions))
-        obs, prev, first = obs_next, a, term | trunc
+    replay = random_replay(envs, cfg, max(cfg.prefill, cfg.seq_len), rng)
     envs.close()
     times = collections.Counter()
 
@@ -1335,10 +1340,12 @@ def profile_update(cfg: Config, warmup: int = 3) -> dict:
                 times[name] += time.perf_counter() - t
         return call
 
-    global backward_one_thread
-    plain_backward, calls = backward_one_thread, []
-    backward_one_thread = lambda loss: timed("wm backward" if len(calls) % 2 == 0 else "ac backward",  # noqa: E731
-                                             plain_backward)(loss) or calls.append(1)
+    global backward_one_thread  # an update calls it twice: the world model's loss, then the actor-critic's
+    plain_backward, which = backward_one_thread, ["ac backward"]
+
+    def backward_one_thread(loss):
+        which[0] = "wm backward" if which[0] == "ac backward" else "ac backward"
+        timed(which[0], plain_backward)(loss)
     wm = agent.wm
     wm.rssm.observe = timed("observe loop", wm.rssm.observe)
     wm.encoder.forward = timed("encoder", wm.encoder.forward)

@@ -772,12 +772,7 @@ def test_bench_update_cost_against_an_older_version(env_id):
     torch.set_num_threads(2)
     cfg = dl.parse_config(["--env", env_id, "--task", "diamond"])
     env = dl.make_vector_env(cfg)
-    rng = np.random.default_rng(0)
-    replay, (obs, _) = dl.Replay(1_000, 1, rng), env.reset(seed=0)
-    for t in range(600):
-        a = rng.integers(env.single_action_space.n, size=1)
-        replay.add(dl.make_row(obs, a, np.zeros(1), np.array([t == 0]), np.zeros(1, bool), env.single_action_space.n))
-        obs, *_ = env.step(a)
+    replay = dl.random_replay(env, cfg, 600, np.random.default_rng(0))
     agents = {}
     for name, mod in (("before", before), ("now", dl)):
         torch.manual_seed(0)
