@@ -83,8 +83,19 @@ class Config:
                             "not the paper's)")
     lava_rule: bool = _arg(True, "executor never digs the floor down to the known lava level "
                            "(hand-written, not the paper's)")
+    low_level: str = _arg("scripted", "low level (3.2): scripted (PathExecutor, a BFS walker and digger: the "
+                          "upper bound of a perfect low level) or learned (dreamer_lite on the dense "
+                          "observation + the macro, trained online within --steps)")
+    macro_budget: int = _arg(160, "env steps a macro-action may take before it ends (both low levels)")
+    ll_train_ratio: float = _arg(128.0, "learned low level: replayed steps per env step (dreamer_lite "
+                                 "VoxelMine default)")
+    ll_prefill: int = _arg(1000, "learned low level: env steps of uniform random actions before it trains")
+    ll_progress: float = _arg(0.1, "learned low level: macro reward per cell gained toward the target")
+    ll_bonus: float = _arg(1.0, "learned low level: macro reward on arrival")
+    ll_cost: float = _arg(0.01, "learned low level: macro reward cost per step")
     out: str = _arg("runs/rwm", "parent folder of the run folder")
-    name: str = _arg("", "run folder name (default: <task>_<chooser>_s<seed>)")
+    name: str = _arg("", "run folder name (default: <task>_<chooser>_s<seed>; learned low level: "
+                     "<task>_<chooser>_learnedlow_s<seed>)")
     gif: bool = _arg(False, "also stitch the graph figures into graph.gif")
     resume: bool = _arg(False, "continue the run in the run folder from its checkpoint.pt")
     quiet: bool = _arg(False, "no progress bar")
@@ -955,6 +966,158 @@ class PathExecutor:
         return None
 
 
+# -- learned low level (3.2; 4.1: "we also adopt DreamerV3 as our low-level behavior model") -----------
+# The paper is silent on how the low level is told the macro-action (its low-level observation is not
+# shaped by the high level); ours sees VoxelMine's dense observation plus MACRO_ENC, the one addition
+# that makes "execute this macro" learnable. Each macro is one low-level episode for dreamer_lite
+# (is_first at its start, the RSSM starts afresh): arrival is terminal, the step budget a truncation.
+MACRO_ENC = ("is_frontier", "is_digband", "below", "level", "above", "forward", "right", "up", "budget_left")
+LOW_LEVELS = ("scripted", "learned")
+
+
+def macro_encoding(macro, position, facing, budget_left):
+    """(9,) float32 (MACRO_ENC) of a Macro for an agent at world cell position (3,) facing 0..3:
+    type one-hot (frontier, digband), dig band one-hot (below, level, above), the target's offset in
+    the agent's frame in cells (forward along the facing, right = the turn_right side, up = +y) and
+    the fraction of the macro's step budget left. dreamer_lite's encoder symlogs it."""
+    dx, dy, dz = (int(t) - int(p) for t, p in zip(macro.target, position))
+    (fx, fz), (rx, rz) = envs.FACING_DIRS[facing], envs.FACING_DIRS[(facing + 1) % 4]
+    kind, band = np.eye(2)[macro.type - 1], np.eye(3)[macro.band]
+    return np.concatenate([kind, band, [dx * fx + dz * fz, dx * rx + dz * rz, dy, budget_left]]).astype(np.float32)
+
+
+def macro_distance(macro, position):
+    """Cells still to go: frontier, L1 from the feet to the target cell; digband, L1 from the nearer
+    of feet and head to the target block, minus 1 (0: within a dig action's reach)."""
+    t, p = np.asarray(macro.target), np.asarray(position)
+    if macro.type == FRONTIER:
+        return int(np.abs(t - p).sum())
+    return int(max(min(np.abs(t - p).sum(), np.abs(t - p - (0, 1, 0)).sum()) - 1, 0))
+
+
+def macro_reward(env_reward, d_prev, d_now, arrived, progress=0.1, bonus=1.0, cost=0.01):
+    """Reward of one low-level step (our design; the paper gives none): the env reward, plus
+    `progress` per cell of distance gained (macro_distance; a difference of potentials, so walking
+    back and forth earns nothing), `bonus` on arrival, minus `cost` per step."""
+    return float(env_reward + progress * (d_prev - d_now) + bonus * arrived - cost)
+
+
+class LowLevelLearner:
+    """The learned low level's model and data across episodes and checkpoints: a dreamer_lite.Agent
+    (VoxelMine defaults, the flat baseline's size, as 4.1 keeps "the same model size") on the env's
+    observation space plus "macro" (MACRO_ENC), its replay and its update schedule (train_ratio
+    replayed steps per low-level step, uniform random actions for the first `prefill` steps)."""
+
+    def __init__(self, env_space, cfg, seed):
+        kv, _ = dreamer_lite.ENV_DEFAULTS["VoxelMine-v0"]
+        self.dcfg = dreamer_lite.Config(**{**kv, "env": "VoxelMine-v0", "seed": seed, "prefill": cfg.ll_prefill,
+                                           "train_ratio": cfg.ll_train_ratio})
+        dreamer_lite.validate(self.dcfg)
+        self.space = gym.spaces.Dict({**env_space.spaces, "macro": gym.spaces.Box(
+            -np.inf, np.inf, (len(MACRO_ENC),), np.float32)})
+        self.agent = dreamer_lite.Agent(self.space, len(envs.VOXELMINE_ACTIONS), self.dcfg, torch.device("cpu"))
+        self.rng = np.random.default_rng((seed, 1))  # the replay's sampling
+        self.replay = dreamer_lite.Replay(self.dcfg.replay_size, 1, self.rng)
+        self.steps, self.updates, self.credit, self.losses = 0, 0, 0.0, []
+
+    def act(self, state, row, learn):
+        """Store the replay row (if learn), pick a_t (random while prefilling), and run the updates
+        this step has earned. -> (state, action int)."""
+        t = dreamer_lite.to_torch(row, self.space, self.agent.device)
+        state, a = self.agent.act(state, t["obs"], t["action"], t["is_first"],
+                                  random=learn and self.steps < self.dcfg.prefill)
+        if learn:
+            self.replay.add(row)
+            self.steps += 1
+            if self.steps >= self.dcfg.prefill:
+                self.credit += self.dcfg.train_ratio / (self.dcfg.batch_size * self.dcfg.seq_len)
+            while self.credit >= 1.0:
+                batch = self.replay.sample(self.dcfg.batch_size, self.dcfg.seq_len)
+                self.losses.append(self.agent.update(dreamer_lite.to_torch(batch, self.space, self.agent.device)))
+                self.updates, self.credit = self.updates + 1, self.credit - 1.0
+        return state, int(a[0].argmax())
+
+    def state_dict(self):
+        return {**{k: m.state_dict() for k, m in self.agent.modules().items()}, "replay": self.replay.state_dict(),
+                "rng": self.rng.bit_generator.state, "counters": (self.steps, self.updates, self.credit)}
+
+    def load_state_dict(self, s):
+        for k, m in self.agent.modules().items():
+            m.load_state_dict(s[k])
+        self.replay.load_state_dict(s["replay"])
+        self.rng.bit_generator.state = s["rng"]
+        self.steps, self.updates, self.credit = s["counters"]
+
+
+class LearnedLowLevel:
+    """Low level (3.2) with the PathExecutor's interface, acting with a LowLevelLearner.
+
+    constructor: the caller's EmbodiedGraphConstructor (read for arrival: a digband is dug once its
+    target block is known to be open); learner: LowLevelLearner; learn: store rows and train
+    (False: evaluation). A macro ends on arrival (frontier: the feet on the target cell; digband: the
+    target block dug), or when its `budget` steps are spent; outcome names why. observe() takes the
+    env's reward and the episode end (training loop only)."""
+
+    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None):
+        self.con, self.learner, self.learn, self.budget = constructor, learner, learn, budget
+        self.reward_kw = reward_kw or {}
+        self.reset()
+
+    def reset(self):
+        self.macro, self.outcome, self.env_reward = None, None, 0.0
+
+    def _arrived(self, obs):
+        if self.macro.type == FRONTIER:
+            return tuple(int(v) for v in obs["position"]) == self.macro.target
+        t = np.asarray(self.macro.target) - self.con.roi.origin
+        if not ((t >= 0).all() and (t < self.con.cfg.S).all()):
+            return False
+        b = int(self.con.roi.grid[tuple(t)])
+        return b != envs.UNKNOWN and not envs.IS_SOLID[b]
+
+    def _row(self, obs, first, terminal=False):
+        """One dreamer_lite replay row for this step; its reward is macro_reward since the last row."""
+        d, arrived = macro_distance(self.macro, obs["position"]), (not first) and self._arrived(obs)
+        r = 0.0 if first else macro_reward(self.env_reward, self.d, d, arrived, **self.reward_kw)
+        self.d, self.env_reward = d, 0.0
+        x = {k: np.asarray(v)[None] for k, v in obs.items()}
+        x["macro"] = macro_encoding(self.macro, obs["position"], int(obs["facing"]),
+                                    1.0 - self.steps / self.budget)[None]
+        return dreamer_lite.make_row(x, np.array([self.prev]), np.array([r]), np.array([first]),
+                                     np.array([terminal or arrived]), len(envs.VOXELMINE_ACTIONS)), arrived
+
+    def act(self, obs, macro):
+        """(action, done) for this step of `macro` (the interface above PathExecutor)."""
+        if macro is not self.macro:  # a new macro: a new low-level episode
+            self.macro, self.steps, self.prev, self.outcome = macro, 0, 0, None
+            self.state = self.learner.agent.wm.rssm.initial(1)
+            if self._arrived(obs):
+                return self._end("arrived")
+            row, _ = self._row(obs, first=True)
+        else:
+            row, arrived = self._row(obs, first=False)
+            if arrived or self.steps >= self.budget:
+                if self.learn:  # the macro's last row: terminal on arrival, a truncation on budget
+                    self.learner.replay.add(row)
+                return self._end(("arrived" if macro.type == FRONTIER else "dug") if arrived else "budget")
+        self.state, self.prev = self.learner.act(self.state, row, self.learn)
+        self.steps += 1
+        return self.prev, False
+
+    def observe(self, obs, reward, terminated, truncated):
+        """The env's answer to the last action. The episode's end closes the running macro's
+        low-level episode (terminal if the agent died)."""
+        self.env_reward += float(reward)
+        if (terminated or truncated) and self.macro is not None:
+            if self.learn:
+                self.learner.replay.add(self._row(obs, first=False, terminal=terminated)[0])
+            self._end("died" if terminated else "time")
+
+    def _end(self, why):
+        self.outcome, self.macro = why, None
+        return None, True
+
+
 # -- high-level choosers (3.1.2 action space; ablations of the learned high level) -------------------
 class UniformChooser:
     """Uniform choice among the valid candidate slots (ablation: no high-level model)."""
@@ -1069,13 +1232,25 @@ class RWMAgent:
             if not done:
                 self.macro_steps += 1
                 return int(a)
-            self.stats[getattr(self.low, "outcome", "done")] += 1
+            outcome = getattr(self.low, "outcome", "done")
+            kind = ("frontier", "digband")[self.macro.type - 1]  # per macro type: count, completed, steps
+            self.stats[outcome] += 1
+            self.stats[f"{kind}_macros"] += 1
+            self.stats[f"{kind}_completed"] += outcome in ("arrived", "dug")
+            self.stats[f"{kind}_steps"] += self.macro_steps
             if self.macro_steps == 0 or getattr(self.low, "outcome", None) in ("blocked", "unsafe"):
                 self.taboo.add(self.macro.target)
             self.macro = None
         self.stats["fallback"] += 1  # no usable candidate: one random move/turn/dig, then try again
         return int(self.rng.choice([envs.A_FORWARD, envs.A_LEFT, envs.A_RIGHT, envs.A_DIG_F, envs.A_DIG_FH,
                                     envs.A_UP]))
+
+    def observe(self, obs, reward, terminated, truncated):
+        """The env's answer to the last action (training loop only), for a low level that learns
+        from it (one with an observe method, e.g. LearnedLowLevel); the high level's own data is
+        recorded by on_choice."""
+        if hasattr(self.low, "observe"):
+            self.low.observe(obs, reward, terminated, truncated)
 
 
 CHOOSERS = ("uniform", "greedy", "learned")
@@ -1307,13 +1482,19 @@ def update(hl, opts, batch, cfg):
 
 METRIC_FIELDS = ("episode", "env_step", "hl_step", "updates", "return", "length", "died", "materials",
                  "success", "wm", "graph", "prop", "rew", "con", "dyn", "rep", "actor", "critic", "entropy",
-                 "ret", "sps", "wall")
+                 "ret", "ll_updates", "ll_wm", "ll_actor", "ll_ret", "sps", "wall")  # ll_: the learned low level
 TIMING_FIELDS = ("sps", "wall")  # the only columns that differ between two runs of one seed
 
 
-def low_level(cfg):
-    """Factory constructor -> low level for RWMAgent: the PathExecutor with cfg's rule switches."""
-    return functools.partial(PathExecutor, ore_reflex=cfg.ore_reflex, lava_rule=cfg.lava_rule)
+def low_level(cfg, learner=None, learn=False):
+    """Factory constructor -> low level for RWMAgent: the PathExecutor with cfg's rule switches, or
+    (cfg.low_level learned) a LearnedLowLevel acting with `learner` (a LowLevelLearner)."""
+    if cfg.low_level == "learned":
+        kw = {"progress": cfg.ll_progress, "bonus": cfg.ll_bonus, "cost": cfg.ll_cost}
+        return functools.partial(LearnedLowLevel, learner=learner, learn=learn, budget=cfg.macro_budget,
+                                 reward_kw=kw)
+    return functools.partial(PathExecutor, ore_reflex=cfg.ore_reflex, lava_rule=cfg.lava_rule,
+                             budget=cfg.macro_budget)
 
 
 def make_chooser(name, hl, seed):
@@ -1329,15 +1510,20 @@ def validate(cfg):
         raise ValueError(f"unknown task {cfg.task!r}; allowed: {', '.join(envs.VOXELMINE_TASKS)}")
     if cfg.chooser not in CHOOSERS:
         raise ValueError(f"unknown chooser {cfg.chooser!r}; allowed: {', '.join(CHOOSERS)}")
+    if cfg.low_level not in LOW_LEVELS:
+        raise ValueError(f"unknown low level {cfg.low_level!r}; allowed: {', '.join(LOW_LEVELS)}")
     if cfg.frontier not in FRONTIERS:
         raise ValueError(f"unknown frontier rule {cfg.frontier!r}; allowed: {', '.join(FRONTIERS)}")
     envs.check_eval_worlds(cfg.eval_seed, "eval_seed")
     if cfg.steps < 0 or cfg.eval_episodes < 0 or cfg.fig_every < 0:
         raise ValueError("steps, eval_episodes and fig_every must be >= 0")
     if min(cfg.max_steps, cfg.batch_size, cfg.seq_len, cfg.horizon, cfg.ckpt_every, cfg.gnn_rounds,
-           cfg.layers, cfg.train_every, cfg.imag_starts) < 1:
+           cfg.layers, cfg.train_every, cfg.imag_starts, cfg.macro_budget) < 1:
         raise ValueError("max_steps, batch_size, seq_len, horizon, ckpt_every, gnn_rounds, layers, "
-                         "train_every and imag_starts must be >= 1")
+                         "train_every, imag_starts and macro_budget must be >= 1")
+    if cfg.ll_train_ratio < 0 or cfg.ll_prefill < 32:
+        raise ValueError(f"ll_train_ratio must be >= 0 and ll_prefill >= 32 (one dreamer_lite sequence), got "
+                         f"{cfg.ll_train_ratio}, {cfg.ll_prefill}")
     if cfg.prefill < cfg.seq_len or cfg.replay_size < cfg.prefill:
         raise ValueError(f"need seq_len <= prefill <= replay_size, got {cfg.seq_len}, {cfg.prefill}, "
                          f"{cfg.replay_size}")
@@ -1348,7 +1534,8 @@ def train(cfg):
     evaluate. Writes config.json, metrics.csv (one row per episode), checkpoint.pt, graph figures
     and eval.json into the run folder; returns the summary dict."""
     validate(cfg)
-    run_dir = os.path.join(cfg.out, cfg.name or f"{cfg.task}_{cfg.chooser}_s{cfg.seed}")
+    low = "_learnedlow" if cfg.low_level == "learned" else ""
+    run_dir = os.path.join(cfg.out, cfg.name or f"{cfg.task}_{cfg.chooser}{low}_s{cfg.seed}")
     ckpt, csv_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
     os.makedirs(run_dir, exist_ok=True)
     torch.manual_seed(cfg.seed)
@@ -1357,6 +1544,8 @@ def train(cfg):
     hl = HighLevel(cfg, 2 * gcfg.H_b * gcfg.K)
     opts = make_optimisers(hl, cfg)
     replay = dreamer_lite.Replay(cfg.replay_size, 1, rng)
+    env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps)
+    learner = LowLevelLearner(env.observation_space, cfg, cfg.seed) if cfg.low_level == "learned" else None
     n = {"episode": 0, "env_step": 0, "hl_step": 0, "updates": 0, "wall": 0.0}
     if cfg.resume:
         if not os.path.exists(ckpt):
@@ -1367,6 +1556,8 @@ def train(cfg):
             o.load_state_dict(ck["opt_" + k])
         replay.load_state_dict(ck["replay"])
         rng.bit_generator.state, n = ck["np_rng"], ck["counters"]
+        if learner is not None:
+            learner.load_state_dict(ck["low"])
         torch.set_rng_state(ck["torch_rng"])
         with open(csv_path, newline="") as f:  # drop rows logged after the checkpoint
             rows = [r for r in csv.reader(f)]
@@ -1400,15 +1591,16 @@ def train(cfg):
                        os.path.join(run_dir, f"graph_{n['hl_step']:05d}.png"),
                        f"episode {n['episode']}, high-level step {n['hl_step']}")
 
-    agent = RWMAgent(chooser, gcfg, low_level=low_level(cfg), seed=cfg.seed, on_choice=on_choice)
-    env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps)
+    agent = RWMAgent(chooser, gcfg, low_level=low_level(cfg, learner, learn=True), seed=cfg.seed,
+                     on_choice=on_choice)
 
     def checkpoint():
         opt_states = {"opt_" + k: o.state_dict() for k, o in opts.items()}
         dreamer_lite.save_checkpoint(ckpt, {"hl": hl.state_dict(), **opt_states,
                                "replay": replay.state_dict(), "np_rng": rng.bit_generator.state,
                                "torch_rng": torch.get_rng_state(), "counters": dict(n),
-                               "config": dataclasses.asdict(cfg)})
+                               "config": dataclasses.asdict(cfg),
+                               **({"low": learner.state_dict()} if learner is not None else {})})
 
     bar = None if cfg.quiet else tqdm.tqdm(total=cfg.steps, initial=min(n["env_step"], cfg.steps),
                                            unit="step")
@@ -1423,6 +1615,7 @@ def train(cfg):
             ret, done = 0.0, False
             while not done:
                 obs, r, term, trunc, info = env.step(agent.act(obs))
+                agent.observe(obs, r, term, trunc)  # a learned low level stores and trains on it
                 pend["reward"] += r
                 ret, n["env_step"], done = ret + r, n["env_step"] + 1, term or trunc
                 if bar is not None:
@@ -1434,6 +1627,11 @@ def train(cfg):
             n["wall"] = time.time() - t0
             mean = {k: float(np.mean([l[k] for l in losses])) for k in losses[0]} if losses else {}
             losses.clear()
+            if learner is not None:
+                ll = learner.losses
+                mean.update({f"ll_{k}": float(np.mean([l[k] for l in ll])) for k in ("wm", "actor", "ret")}
+                            if ll else {}, ll_updates=learner.updates)
+                ll.clear()
             row = {**n, **mean, "return": ret, "length": info["steps"], "died": int(info["died"]),
                    "materials": len(info["collected_at"]), "success": int(info["success"]),
                    "sps": (n["env_step"] - s0) / max(time.time() - t_ep, 1e-9)}
@@ -1456,33 +1654,46 @@ def train(cfg):
         stitch_gif(run_dir)
     summary = {"run_dir": run_dir, **n}
     if cfg.eval_episodes:
-        summary["eval"] = evaluate_run(cfg, hl, run_dir, n["env_step"])
+        summary["eval"] = evaluate_run(cfg, hl, run_dir, n["env_step"], learner)
     return summary
 
 
 # -- evaluation and figures ------------------------------------------------------------------------------
-def evaluate_run(cfg, hl, run_dir, trained_steps):
+def evaluate_run(cfg, hl, run_dir, trained_steps, learner=None):
     """Table 1 of the paper: SR / SL / SVR for stone, iron, gold, diamond from one set of episodes
     (envs.evaluate_ladder's protocol: every episode played to the time budget; worlds eval_seed ..
-    eval_seed + eval_episodes - 1, never training worlds). Writes eval.json and a copy named after
-    the training budget, eval_s<steps>.json, which `python rwm.py table` reads."""
+    eval_seed + eval_episodes - 1, never training worlds; a learned low level acts without
+    training). Per macro type: how many ended, the share completed (arrived / dug) and the mean env
+    steps each took. Writes eval.json and a copy named after the training budget, eval_s<steps>.json,
+    which `python rwm.py table` reads."""
     torch.manual_seed(cfg.eval_seed)
     agent = RWMAgent(make_chooser(cfg.chooser, hl, cfg.eval_seed), GraphConfig(frontier=cfg.frontier),
-                     low_level=low_level(cfg), seed=cfg.eval_seed)
+                     low_level=low_level(cfg, learner, learn=False), seed=cfg.eval_seed)
     t = time.time()
     ev = envs.evaluate(agent, "diamond", cfg.eval_episodes, cfg.eval_seed, cfg.max_steps,
                        end_on_success=False)
     out = {"agent": "rwm", "chooser": cfg.chooser, "seed": cfg.seed, "steps": cfg.steps,
            "trained_steps": trained_steps, "frontier": cfg.frontier, "ore_reflex": cfg.ore_reflex,
-           "lava_rule": cfg.lava_rule, "episodes": cfg.eval_episodes,
+           "lava_rule": cfg.lava_rule, "low_level": cfg.low_level, "episodes": cfg.eval_episodes,
            "seeds": [cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes - 1], "max_steps": cfg.max_steps,
            "wall_s": time.time() - t, "table1": envs.ladder_metrics(ev["per_episode"]),
            "death_causes": dict(collections.Counter(e["death_cause"] for e in ev["per_episode"]
                                                     if e["died"])),
-           "macro_outcomes": dict(agent.stats)}
+           "macro_outcomes": dict(agent.stats), "macro_types": macro_type_stats(agent.stats)}
     for name in ("eval.json", f"eval_s{cfg.steps}.json"):
         with open(os.path.join(run_dir, name), "w") as f:
             json.dump(out, f, indent=1)
+    return out
+
+
+def macro_type_stats(stats):
+    """RWMAgent.stats -> {frontier|digband: {macros, completion, mean_steps}} (completion: share that
+    arrived / dug; mean_steps: env steps per macro)."""
+    out = {}
+    for kind in ("frontier", "digband"):
+        m = stats.get(f"{kind}_macros", 0)
+        out[kind] = {"macros": m, "completion": stats.get(f"{kind}_completed", 0) / m if m else float("nan"),
+                     "mean_steps": stats.get(f"{kind}_steps", 0) / m if m else float("nan")}
     return out
 
 
@@ -1498,11 +1709,13 @@ def table_rows(evals):
     groups = collections.defaultdict(list)
     for e in evals:
         if e["agent"] == "rwm":
-            rules = "" if e["ore_reflex"] and e["lava_rule"] else (
+            learned_low = e.get("low_level", "scripted") == "learned"  # the rule switches are the executor's
+            rules = "" if learned_low or (e["ore_reflex"] and e["lava_rule"]) else (
                 " (no " + " / no ".join(r for r, on in (("ore reflex", e["ore_reflex"]),
                                                         ("lava rule", e["lava_rule"])) if not on) + ")")
-            label = f"RWM {e['chooser']}{'' if e['frontier'] == 'unknown' else ', Eq. 8 printed'}{rules}"
-            budget = e["steps"] if e["chooser"] == "learned" else 0
+            label = (f"RWM {e['chooser']}{', learned low level' if learned_low else ''}"
+                     f"{'' if e['frontier'] == 'unknown' else ', Eq. 8 printed'}{rules}")
+            budget = e["steps"] if e["chooser"] == "learned" or learned_low else 0
         else:
             label, budget = e["agent"], e.get("steps", 0)
         groups[(label, budget)].append(e)
@@ -1634,7 +1847,7 @@ def parse_config(argv=None):
         else:
             kind = {"int": int, "float": float, "str": str}[getattr(f.type, "__name__", f.type)]
             p.add_argument(flag, type=kind, default=f.default, help=h,
-                           choices={"chooser": CHOOSERS, "frontier": FRONTIERS}.get(f.name))
+                           choices={"chooser": CHOOSERS, "frontier": FRONTIERS, "low_level": LOW_LEVELS}.get(f.name))
     cfg = Config(**vars(p.parse_args(argv)))
     try:
         validate(cfg)

@@ -251,6 +251,102 @@ def test_high_level_world_model_loss_falls_on_a_fixed_batch():
     assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
 
 
+# -- learned low level (3.2, 4.1) ------------------------------------------------------------------------
+def test_macro_encoding_follows_the_agent_as_it_moves_and_turns():
+    m = rwm.Macro(rwm.FRONTIER, (5, 6, 9), 2)
+    enc = lambda pos, facing: dict(zip(rwm.MACRO_ENC, rwm.macro_encoding(m, pos, facing, 0.5)))
+    e = enc((5, 5, 5), 0)  # facing +z: the target is 4 ahead, 1 up
+    assert (e["forward"], e["right"], e["up"]) == (4, 0, 1)
+    assert (e["is_frontier"], e["is_digband"], e["below"], e["above"], e["budget_left"]) == (1, 0, 0, 1, 0.5)
+    e = enc((5, 5, 6), 0)  # one step forward
+    assert (e["forward"], e["right"], e["up"]) == (3, 0, 1)
+    e = enc((5, 5, 6), 1)  # turned right, now facing -x: the target lies to the left
+    assert (e["forward"], e["right"]) == (0, -3)
+    e = enc((6, 5, 6), 3)  # facing +x (right is +z), one cell past the target in x: behind, to the right
+    assert (e["forward"], e["right"]) == (-1, 3)
+
+
+def test_macro_reward_rises_toward_the_target_with_a_bonus_on_arrival():
+    m = rwm.Macro(rwm.FRONTIER, (2, 5, 6), 1)
+    walk = [(2, 5, 2), (2, 5, 3), (2, 5, 4), (2, 5, 5), (2, 5, 6)]
+    d = [rwm.macro_distance(m, p) for p in walk]
+    assert d == [4, 3, 2, 1, 0]
+    r = [rwm.macro_reward(0.0, a, b, arrived=(b == 0)) for a, b in zip(d, d[1:])]
+    assert r[:3] == pytest.approx([0.09] * 3) and r[3] == pytest.approx(1.09)
+    away, back = rwm.macro_reward(0.0, 3, 4, False), rwm.macro_reward(0.0, 4, 3, False)
+    assert away < 0 and away + back == pytest.approx(-0.02)  # back and forth earns only the step costs
+    dig = rwm.Macro(rwm.DIGBAND, (2, 4, 3), 0)  # the block under the cell in front: within reach at (2, 5, 3)
+    assert rwm.macro_distance(dig, (2, 5, 3)) == 0 and rwm.macro_distance(dig, (2, 5, 1)) == 2
+
+
+def tiny_learner(prefill=32):
+    cfg = rwm.Config(low_level="learned", ll_prefill=prefill)
+    return rwm.LowLevelLearner(envs.VoxelMineEnv(task="diamond").observation_space, cfg, seed=0)
+
+
+def test_learned_low_level_ends_a_frontier_macro_on_arrival_with_a_terminal_row():
+    torch.manual_seed(0)
+    env = flat_env(agent=(2, 2))
+    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (LAVA,))
+    learner = tiny_learner()
+    low = rwm.LearnedLowLevel(con, learner, learn=True, budget=50)
+    m = rwm.Macro(rwm.FRONTIER, (2, FLOOR + 1, 4), 1)
+    obs = env._obs()
+    con.fuse(obs["voxels"], obs["position"])
+    a, done = low.act(obs, m)
+    assert not done and 0 <= a < 10 and learner.replay.size == 1
+    env.set_agent(2, FLOOR + 1, 4, 0)  # as if the walk had got there
+    obs = env._obs()
+    con.fuse(obs["voxels"], obs["position"])
+    low.observe(obs, 0.0, False, False)
+    a, done = low.act(obs, m)
+    assert done and a is None and low.outcome == "arrived" and learner.replay.size == 2
+    last = {k: v[1, 0] for k, v in learner.replay.data.items()}
+    assert last["is_terminal"] == 1 and last["is_first"] == 0
+    assert last["reward"] == pytest.approx(0.1 * 2 + 1.0 - 0.01)  # 2 cells gained, arrival, one step
+    assert list(last["obs/macro"][5:8]) == [0, 0, 0]  # the target is where the agent stands
+    first = {k: v[0, 0] for k, v in learner.replay.data.items()}
+    assert first["is_first"] == 1 and list(first["obs/macro"][5:8]) == [2, 0, 0]
+
+
+def test_learned_low_level_ends_on_its_budget_as_a_truncation():
+    torch.manual_seed(0)
+    env = flat_env(agent=(2, 2))
+    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (LAVA,))
+    learner = tiny_learner()
+    low = rwm.LearnedLowLevel(con, learner, learn=True, budget=3)
+    m = rwm.Macro(rwm.FRONTIER, (12, FLOOR + 1, 12), 1)  # far away: 3 steps cannot get there
+    obs, n = env._obs(), 0
+    while True:
+        con.fuse(obs["voxels"], obs["position"])
+        a, done = low.act(obs, m)
+        if done:
+            break
+        obs, r, term, trunc, _ = env.step(a)
+        low.observe(obs, r, term, trunc)
+        n += 1
+    assert n == 3 and low.outcome == "budget" and learner.replay.size == 4
+    assert learner.replay.data["is_terminal"][:4, 0].tolist() == [0, 0, 0, 0]
+
+
+def test_high_level_update_does_not_depend_on_the_low_level():
+    recs = real_candidates(steps=300)[:8]
+    x = graph_batch(recs)
+    T = len(recs)
+    batch = {"obs": {k: v[None] for k, v in x.items()}, "action": torch.zeros(1, T, rwm.A_DIM),
+             "reward": torch.zeros(1, T), "is_first": torch.tensor([[1.] + [0.] * (T - 1)]),
+             "is_terminal": torch.zeros(1, T)}
+    params = []
+    for low in rwm.LOW_LEVELS:
+        cfg = rwm.Config(low_level=low, gnn_units=8, embed=8, deter=16, groups=4, classes=4, units=16,
+                         batch_size=1, seq_len=T, imag_starts=4, horizon=3)
+        torch.manual_seed(0)
+        hl = rwm.HighLevel(cfg, 48)
+        rwm.update(hl, rwm.make_optimisers(hl, cfg), batch, cfg)
+        params.append(torch.cat([p.detach().flatten() for p in hl.parameters()]))
+    assert torch.equal(params[0], params[1])
+
+
 # -- CLI ---------------------------------------------------------------------------------------------
 TINY = ["--max-steps", "60", "--eval-episodes", "1", "--gnn-units", "8", "--embed", "8", "--deter", "16",
         "--groups", "4", "--classes", "4", "--units", "16", "--batch-size", "2", "--seq-len", "4",
@@ -282,8 +378,24 @@ def test_cli_writes_outputs_resumes_and_repeats(tmp_path):
     assert rows_of(os.path.join(out, "b", "metrics.csv")) == resumed  # same seed, same numbers
 
 
+def test_cli_with_the_learned_low_level_writes_outputs_and_resumes_exactly(tmp_path):
+    out, low = str(tmp_path), ["--low-level", "learned", "--ll-prefill", "40", "--fig-every", "0"]
+    rwm.main(["--steps", "120", "--out", out, "--name", "a"] + TINY + low)
+    run = os.path.join(out, "a")
+    ev = json.load(open(os.path.join(run, "eval.json")))
+    assert ev["low_level"] == "learned" and set(ev["macro_types"]) == {"frontier", "digband"}
+    first = rows_of(os.path.join(run, "metrics.csv"))
+    assert int(first[-1]["ll_updates"]) == (120 - 40) // 4 and first[-1]["ll_wm"] != ""
+    rwm.main(["--steps", "180", "--out", out, "--name", "a", "--resume"] + TINY + low)
+    resumed = rows_of(os.path.join(run, "metrics.csv"))
+    assert resumed[:2] == first and len(resumed) == 3
+    rwm.main(["--steps", "180", "--out", out, "--name", "b"] + TINY + low)
+    assert rows_of(os.path.join(out, "b", "metrics.csv")) == resumed  # a killed run resumes exactly
+
+
 @pytest.mark.parametrize("bad", [["--chooser", "best"], ["--task", "wood"], ["--steps", "-1"],
-                                 ["--prefill", "2", "--seq-len", "8"]])
+                                 ["--prefill", "2", "--seq-len", "8"], ["--low-level", "neural"],
+                                 ["--macro-budget", "0"], ["--ll-prefill", "10"]])
 def test_cli_rejects_bad_input_with_an_argparse_error(bad, capsys):
     with pytest.raises(SystemExit) as e:
         rwm.parse_config(bad)
