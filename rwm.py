@@ -1055,7 +1055,8 @@ class LearnedLowLevel:
     constructor: the caller's EmbodiedGraphConstructor (read for arrival: a digband is dug once its
     target block is known to be open); learner: LowLevelLearner; learn: store rows and train
     (False: evaluation). A macro ends on arrival (frontier: the feet on the target cell; digband: the
-    target block dug), or when its `budget` steps are spent; outcome names why. observe() takes the
+    target block dug), or when its `budget` steps are spent (outcome "budget", or "blocked" if it got no
+    nearer, which makes the target taboo as a blocked PathExecutor macro does). observe() takes the
     env's reward and the episode end (training loop only)."""
 
     def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None):
@@ -1094,12 +1095,15 @@ class LearnedLowLevel:
             if self._arrived(obs):
                 return self._end("arrived")
             row, _ = self._row(obs, first=True)
+            self.d0 = self.d  # distance at the start (a budget end without progress reads as blocked)
         else:
             row, arrived = self._row(obs, first=False)
             if arrived or self.steps >= self.budget:
                 if self.learn:  # the macro's last row: terminal on arrival, a truncation on budget
                     self.learner.replay.add(row)
-                return self._end(("arrived" if macro.type == FRONTIER else "dug") if arrived else "budget")
+                if arrived:
+                    return self._end("arrived" if macro.type == FRONTIER else "dug")
+                return self._end("budget" if self.d < self.d0 else "blocked")  # no ground gained: blocked
         self.state, self.prev = self.learner.act(self.state, row, self.learn)
         self.steps += 1
         return self.prev, False

@@ -309,7 +309,7 @@ def test_learned_low_level_ends_a_frontier_macro_on_arrival_with_a_terminal_row(
     assert first["is_first"] == 1 and list(first["obs/macro"][5:8]) == [2, 0, 0]
 
 
-def test_learned_low_level_ends_on_its_budget_as_a_truncation():
+def test_learned_low_level_ends_on_its_budget_as_a_truncation_blocked_without_progress():
     torch.manual_seed(0)
     env = flat_env(agent=(2, 2))
     con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (LAVA,))
@@ -325,7 +325,8 @@ def test_learned_low_level_ends_on_its_budget_as_a_truncation():
         obs, r, term, trunc, _ = env.step(a)
         low.observe(obs, r, term, trunc)
         n += 1
-    assert n == 3 and low.outcome == "budget" and learner.replay.size == 4
+    gained = rwm.macro_distance(m, obs["position"]) < rwm.macro_distance(m, (2, FLOOR + 1, 2))
+    assert n == 3 and low.outcome == ("budget" if gained else "blocked") and learner.replay.size == 4
     assert learner.replay.data["is_terminal"][:4, 0].tolist() == [0, 0, 0, 0]
 
 
