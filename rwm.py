@@ -5,7 +5,8 @@ Eq. 11), 3.1 (the high-level world model, Eq. 2-5) and 3.2 (the low-level behavi
 
 Part 1 (graph, macro-actions) is numpy only and does not touch the environment: the block-id ->
 semantic class table comes in as an argument (VoxelMine's is envs.SEMANTIC), so it copies out alone. Part 2 is the agent on
-VoxelMine: the low-level executor (3.2), the high-level choosers and the RWMAgent loop, the
+VoxelMine: the low level (3.2: the scripted PathExecutor, or LearnedLowLevel, a dreamer_lite agent told
+the macro), the high-level choosers and the RWMAgent loop, the
 high-level world model and actor-critic on dreamer_lite's RSSM and losses, training, evaluation
 (Table 1: SR / SL / SVR) and the CLI.
 
@@ -14,6 +15,7 @@ feet cell at its centre (c, c, c), c = S // 2; the agent is two cells tall (feet
 assumes.
 
 Run:  python rwm.py --task diamond --steps 30000   # learned high level, then Table 1 on the evaluation worlds
+      python rwm.py --low-level learned --chooser uniform --steps 40000  # dreamer_lite as the low level
       python rwm.py --chooser greedy --steps 0       # ablation: greedy s_n choice, evaluation only
       python rwm.py table                            # Table 1 from the run folders (mean ± s.e. over seeds)
 """
@@ -643,9 +645,11 @@ def macro_of(macros, slot):
 #   act(obs, macro) -> (a, done) obs: the env observation (dense, primitive level); macro: Macro.
 #                                Returns a primitive action a (int) to take now, or done=True (then a
 #                                is None) when the macro has ended: arrived, dug through, blocked,
-#                                unsafe or out of step budget. A learned low level (e.g. a
-#                                dreamer_lite agent conditioned on the macro) only needs these two.
-# PathExecutor below is the default, a planner on the constructor's fused map (VoxelMine actions).
+#                                unsafe or out of step budget; self.outcome names why.
+#   observe(obs, r, term, trunc) optional: the env's answer to the last action, called by the
+#                                training loop (LearnedLowLevel learns from it).
+# PathExecutor below is the default, a planner on the constructor's fused map (VoxelMine actions);
+# LearnedLowLevel (further below) is the paper's kind, a learned policy.
 
 # move kinds of the walk graph (the same moves as Eq. 7 with step_moves): flat, step up, step down
 MOVES = tuple((dx, dy, dz) for dy in (0, 1, -1) for dx, dz in H4)
