@@ -1490,7 +1490,8 @@ def update(hl, opts, batch, cfg):
 
 METRIC_FIELDS = ("episode", "env_step", "hl_step", "updates", "return", "length", "died", "materials",
                  "success", "wm", "graph", "prop", "rew", "con", "dyn", "rep", "actor", "critic", "entropy",
-                 "ret", "ll_updates", "ll_wm", "ll_actor", "ll_ret", "sps", "wall")  # ll_: the learned low level
+                 "ret", "macros", "completed", "ll_updates", "ll_wm", "ll_actor", "ll_ret", "sps", "wall")
+# macros / completed: macro-actions that ended in the episode / that arrived or dug; ll_: the learned low level
 TIMING_FIELDS = ("sps", "wall")  # the only columns that differ between two runs of one seed
 
 
@@ -1616,6 +1617,7 @@ def train(cfg):
     try:
         while n["env_step"] < cfg.steps:
             t_ep, s0 = time.time(), n["env_step"]
+            done0 = macro_counts(agent.stats)
             obs, _ = env.reset(seed=envs.train_world(cfg.seed, n["episode"]))  # never an eval world
             agent.episode = n["episode"]
             agent.reset(env.unwrapped, obs)
@@ -1642,6 +1644,7 @@ def train(cfg):
                 ll.clear()
             row = {**n, **mean, "return": ret, "length": info["steps"], "died": int(info["died"]),
                    "materials": len(info["collected_at"]), "success": int(info["success"]),
+                   **dict(zip(("macros", "completed"), np.subtract(macro_counts(agent.stats), done0))),
                    "sps": (n["env_step"] - s0) / max(time.time() - t_ep, 1e-9)}
             with open(csv_path, "a", newline="") as f:
                 csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row.get(k), float) else row.get(k, "")
@@ -1692,6 +1695,12 @@ def evaluate_run(cfg, hl, run_dir, trained_steps, learner=None):
         with open(os.path.join(run_dir, name), "w") as f:
             json.dump(out, f, indent=1)
     return out
+
+
+def macro_counts(stats):
+    """(macro-actions ended, of them completed) so far, from RWMAgent.stats."""
+    return (sum(stats.get(f"{k}_macros", 0) for k in ("frontier", "digband")),
+            sum(stats.get(f"{k}_completed", 0) for k in ("frontier", "digband")))
 
 
 def macro_type_stats(stats):
