@@ -1246,7 +1246,7 @@ class RWMAgent:
             self.stats[f"{kind}_macros"] += 1
             self.stats[f"{kind}_completed"] += outcome in ("arrived", "dug")
             self.stats[f"{kind}_steps"] += self.macro_steps
-            if self.macro_steps == 0 or getattr(self.low, "outcome", None) in ("blocked", "unsafe"):
+            if self.macro_steps == 0 or outcome in ("blocked", "unsafe"):
                 self.taboo.add(self.macro.target)
             self.macro = None
         self.stats["fallback"] += 1  # no usable candidate: one random move/turn/dig, then try again
@@ -1530,9 +1530,9 @@ def validate(cfg):
            cfg.layers, cfg.train_every, cfg.imag_starts, cfg.macro_budget) < 1:
         raise ValueError("max_steps, batch_size, seq_len, horizon, ckpt_every, gnn_rounds, layers, "
                          "train_every, imag_starts and macro_budget must be >= 1")
-    if cfg.ll_train_ratio < 0 or cfg.ll_prefill < 32:
-        raise ValueError(f"ll_train_ratio must be >= 0 and ll_prefill >= 32 (one dreamer_lite sequence), got "
-                         f"{cfg.ll_train_ratio}, {cfg.ll_prefill}")
+    if cfg.ll_train_ratio < 0 or cfg.ll_prefill < dreamer_lite.Config.seq_len:
+        raise ValueError(f"ll_train_ratio must be >= 0 and ll_prefill >= {dreamer_lite.Config.seq_len} (one "
+                         f"dreamer_lite sequence), got {cfg.ll_train_ratio}, {cfg.ll_prefill}")
     if cfg.prefill < cfg.seq_len or cfg.replay_size < cfg.prefill:
         raise ValueError(f"need seq_len <= prefill <= replay_size, got {cfg.seq_len}, {cfg.prefill}, "
                          f"{cfg.replay_size}")

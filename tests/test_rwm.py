@@ -279,17 +279,19 @@ def test_macro_reward_rises_toward_the_target_with_a_bonus_on_arrival():
     assert rwm.macro_distance(dig, (2, 5, 3)) == 0 and rwm.macro_distance(dig, (2, 5, 1)) == 2
 
 
-def tiny_learner(prefill=32):
-    cfg = rwm.Config(low_level="learned", ll_prefill=prefill)
-    return rwm.LowLevelLearner(envs.VoxelMineEnv(task="diamond").observation_space, cfg, seed=0)
-
-
-def test_learned_low_level_ends_a_frontier_macro_on_arrival_with_a_terminal_row():
+def learned_low_on_flat_floor(budget):
+    """A LearnedLowLevel (fresh learner, seed 0) on the flat test floor, agent at (2, 2) facing +z.
+    -> (env, constructor, learner, low level)."""
     torch.manual_seed(0)
     env = flat_env(agent=(2, 2))
     con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (LAVA,))
-    learner = tiny_learner()
-    low = rwm.LearnedLowLevel(con, learner, learn=True, budget=50)
+    cfg = rwm.Config(low_level="learned", ll_prefill=32)
+    learner = rwm.LowLevelLearner(env.observation_space, cfg, seed=0)
+    return env, con, learner, rwm.LearnedLowLevel(con, learner, learn=True, budget=budget)
+
+
+def test_learned_low_level_ends_a_frontier_macro_on_arrival_with_a_terminal_row():
+    env, con, learner, low = learned_low_on_flat_floor(budget=50)
     m = rwm.Macro(rwm.FRONTIER, (2, FLOOR + 1, 4), 1)
     obs = env._obs()
     con.fuse(obs["voxels"], obs["position"])
@@ -310,11 +312,7 @@ def test_learned_low_level_ends_a_frontier_macro_on_arrival_with_a_terminal_row(
 
 
 def test_learned_low_level_ends_on_its_budget_as_a_truncation_blocked_without_progress():
-    torch.manual_seed(0)
-    env = flat_env(agent=(2, 2))
-    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (LAVA,))
-    learner = tiny_learner()
-    low = rwm.LearnedLowLevel(con, learner, learn=True, budget=3)
+    env, con, learner, low = learned_low_on_flat_floor(budget=3)
     m = rwm.Macro(rwm.FRONTIER, (12, FLOOR + 1, 12), 1)  # far away: 3 steps cannot get there
     obs, n = env._obs(), 0
     while True:
