@@ -1236,16 +1236,19 @@ class RWMAgent:
                 self.macro, self.macro_steps = self._choose(obs), 0
                 if self.macro is None:
                     break
+                self.d_start = macro_distance(self.macro, obs["position"])
             a, done = self.low.act(obs, self.macro)
-            if not done:
+            kind = ("frontier", "digband")[self.macro.type - 1]  # per macro type: count, completed, steps,
+            if not done:                                         # cells gained, primitive actions
                 self.macro_steps += 1
+                self.stats[f"{kind}_action_{envs.VOXELMINE_ACTIONS[int(a)]}"] += 1
                 return int(a)
             outcome = getattr(self.low, "outcome", "done")
-            kind = ("frontier", "digband")[self.macro.type - 1]  # per macro type: count, completed, steps
             self.stats[outcome] += 1
             self.stats[f"{kind}_macros"] += 1
             self.stats[f"{kind}_completed"] += outcome in ("arrived", "dug")
             self.stats[f"{kind}_steps"] += self.macro_steps
+            self.stats[f"{kind}_gained"] += self.d_start - macro_distance(self.macro, obs["position"])
             if self.macro_steps == 0 or outcome in ("blocked", "unsafe"):
                 self.taboo.add(self.macro.target)
             self.macro = None
@@ -1704,13 +1707,17 @@ def macro_counts(stats):
 
 
 def macro_type_stats(stats):
-    """RWMAgent.stats -> {frontier|digband: {macros, completion, mean_steps}} (completion: share that
-    arrived / dug; mean_steps: env steps per macro)."""
+    """RWMAgent.stats -> {frontier|digband: {macros, completion, mean_steps, mean_gained, actions}}
+    (completion: share that arrived / dug; mean_steps: env steps per macro; mean_gained: cells of
+    macro_distance gained per macro; actions: share of each primitive action over its steps)."""
     out = {}
     for kind in ("frontier", "digband"):
         m = stats.get(f"{kind}_macros", 0)
+        n = np.array([stats.get(f"{kind}_action_{a}", 0) for a in envs.VOXELMINE_ACTIONS], float)
         out[kind] = {"macros": m, "completion": stats.get(f"{kind}_completed", 0) / m if m else float("nan"),
-                     "mean_steps": stats.get(f"{kind}_steps", 0) / m if m else float("nan")}
+                     "mean_steps": stats.get(f"{kind}_steps", 0) / m if m else float("nan"),
+                     "mean_gained": stats.get(f"{kind}_gained", 0) / m if m else float("nan"),
+                     "actions": {a: round(float(v), 4) for a, v in zip(envs.VOXELMINE_ACTIONS, n / max(n.sum(), 1))}}
     return out
 
 

@@ -180,6 +180,20 @@ def graph_batch(recs):
     x = [rwm.graph_obs(r["graph"], r["macros"], r["valid"], r["metrics"]) for r in recs]
     return {k: torch.as_tensor(np.stack([xi[k] for xi in x])) for k in x[0]}
 
+def test_macro_type_stats_count_cells_gained_and_actions_per_type():
+    agent = rwm.RWMAgent(rwm.GreedyChooser())
+    envs.evaluate(agent, "stone", episodes=1, seed=0, max_steps=300)
+    st = rwm.macro_type_stats(agent.stats)
+    dig = st["digband"]
+    assert dig["macros"] > 0 and abs(sum(dig["actions"].values()) - 1) < 1e-3
+    # the scripted executor gets nearer to a dig band's target and digs on its way (0.29 of its steps here)
+    assert dig["mean_gained"] > 0 and dig["actions"]["dig_forward"] + dig["actions"]["dig_down"] > 0.2
+    hand = collections.Counter(frontier_macros=2, frontier_gained=7, frontier_action_forward=3,
+                               frontier_action_turn_left=1)
+    f = rwm.macro_type_stats(hand)["frontier"]
+    assert f["mean_gained"] == 3.5 and f["actions"]["forward"] == 0.75 and f["actions"]["noop"] == 0
+    assert np.isnan(rwm.macro_type_stats(hand)["digband"]["mean_gained"])
+
 
 def test_graph_encoder_is_permutation_and_padding_invariant():
     torch.manual_seed(0)
