@@ -354,6 +354,7 @@ class Decoder(nn.Module):
         super().__init__()
         self.spaces = space_dict(space)
         self.nets, self.low, self.num = nn.ModuleDict(), {}, {}
+        self.scales = {}  # {key: weight of its loss}, 1 if absent (rwm.py's learned low level weighs its macro)
         for key, sp in self.spaces.items():
             kind = obs_kind(sp)
             if kind == "image":
@@ -395,13 +396,14 @@ class Decoder(nn.Module):
             x = obs[key].reshape(-1, *sp.shape)
             if kind == "image":
                 target = x.permute(0, 3, 1, 2) / 255.0 - 0.5
-                total = total + ((y - target) ** 2).flatten(1).sum(-1).reshape(lead)
+                loss = ((y - target) ** 2).flatten(1).sum(-1)  # (N,)
             elif kind == "ids":
                 logits = y.reshape(-1, self.num[key])  # (N * cells, num_ids)
                 ce = F.cross_entropy(logits, (x - self.low[key]).reshape(-1), reduction="none")
-                total = total + ce.reshape(x.shape[0], -1).sum(-1).reshape(lead)
+                loss = ce.reshape(x.shape[0], -1).sum(-1)
             else:  # DreamerV3: symlog squared error
-                total = total + ((y - symlog(x.reshape(x.shape[0], -1))) ** 2).sum(-1).reshape(lead)
+                loss = ((y - symlog(x.reshape(x.shape[0], -1))) ** 2).sum(-1)
+            total = total + (loss * self.scales[key] if key in self.scales else loss).reshape(lead)
         return total
 
 

@@ -95,6 +95,8 @@ class Config:
     ll_progress: float = _arg(0.1, "learned low level: macro reward per cell gained toward the target")
     ll_bonus: float = _arg(1.0, "learned low level: macro reward on arrival")
     ll_cost: float = _arg(0.01, "learned low level: macro reward cost per step")
+    ll_macro_scale: float = _arg(100.0, "learned low level: weight of the macro's reconstruction loss (at 1 "
+                                 "the latent barely keeps the macro: the voxels' loss dominates)")
     out: str = _arg("runs/rwm", "parent folder of the run folder")
     name: str = _arg("", "run folder name (default: <task>_<chooser>_s<seed>; learned low level: "
                      "<task>_<chooser>_learnedlow_s<seed>)")
@@ -1020,6 +1022,7 @@ class LowLevelLearner:
         self.space = gym.spaces.Dict({**env_space.spaces, "macro": gym.spaces.Box(
             -np.inf, np.inf, (len(MACRO_ENC),), np.float32)})
         self.agent = dreamer_lite.Agent(self.space, len(envs.VOXELMINE_ACTIONS), self.dcfg, torch.device("cpu"))
+        self.agent.wm.decoder.scales["macro"] = cfg.ll_macro_scale  # the actor sees the macro only via the latent
         self.rng = np.random.default_rng((seed, 1))  # the replay's sampling
         self.replay = dreamer_lite.Replay(self.dcfg.replay_size, 1, self.rng)
         self.steps, self.updates, self.credit, self.losses = 0, 0, 0.0, []
@@ -1533,9 +1536,10 @@ def validate(cfg):
            cfg.layers, cfg.train_every, cfg.imag_starts, cfg.macro_budget) < 1:
         raise ValueError("max_steps, batch_size, seq_len, horizon, ckpt_every, gnn_rounds, layers, "
                          "train_every, imag_starts and macro_budget must be >= 1")
-    if cfg.ll_train_ratio < 0 or cfg.ll_prefill < dreamer_lite.Config.seq_len:
-        raise ValueError(f"ll_train_ratio must be >= 0 and ll_prefill >= {dreamer_lite.Config.seq_len} (one "
-                         f"dreamer_lite sequence), got {cfg.ll_train_ratio}, {cfg.ll_prefill}")
+    if min(cfg.ll_train_ratio, cfg.ll_macro_scale) < 0 or cfg.ll_prefill < dreamer_lite.Config.seq_len:
+        raise ValueError(f"ll_train_ratio and ll_macro_scale must be >= 0 and ll_prefill >= "
+                         f"{dreamer_lite.Config.seq_len} (one dreamer_lite sequence), got {cfg.ll_train_ratio}, "
+                         f"{cfg.ll_macro_scale}, {cfg.ll_prefill}")
     if cfg.prefill < cfg.seq_len or cfg.replay_size < cfg.prefill:
         raise ValueError(f"need seq_len <= prefill <= replay_size, got {cfg.seq_len}, {cfg.prefill}, "
                          f"{cfg.replay_size}")

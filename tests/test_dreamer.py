@@ -434,6 +434,20 @@ def test_dict_observations_encode_decode(fake_dict_env):
     assert pred["rgb"].shape == (2, 6, 16, 16, 3) and pred["stats"].shape == (2, 6, 3)
 
 
+
+def test_decoder_scales_weigh_only_their_key(fake_dict_env):
+    space = gym.make(fake_dict_env).observation_space
+    torch.manual_seed(0)
+    dec = dl.Decoder(space, 12, 16, 2, 4)
+    feat = torch.randn(2, 3, 12)
+    obs = {k: torch.as_tensor(np.stack([[s.sample() for _ in range(3)] for _ in range(2)])) for k, s in space.spaces.items()}
+    obs = {k: v.long() if dl.obs_kind(space[k]) == "ids" else v.float() for k, v in obs.items()}
+    base = dec.loss(feat, obs)  # (2, 3)
+    only = dl.Decoder(gym.spaces.Dict({"stats": space["stats"]}), 12, 16, 2, 4)
+    only.nets["stats"].load_state_dict(dec.nets["stats"].state_dict())
+    dec.scales["stats"] = 5.0
+    torch.testing.assert_close(dec.loss(feat, obs), base + 4.0 * only.loss(feat, {"stats": obs["stats"]}))
+
 def test_dict_env_end_to_end(fake_dict_env, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     out = dl.train(tiny(env=fake_dict_env, steps=150, name="dict"))

@@ -408,7 +408,8 @@ def test_cli_with_the_learned_low_level_writes_outputs_and_resumes_exactly(tmp_p
 
 @pytest.mark.parametrize("bad", [["--chooser", "best"], ["--task", "wood"], ["--steps", "-1"],
                                  ["--prefill", "2", "--seq-len", "8"], ["--low-level", "neural"],
-                                 ["--macro-budget", "0"], ["--ll-prefill", "10"]])
+                                 ["--macro-budget", "0"], ["--ll-prefill", "10"],
+                                 ["--ll-macro-scale", "-1"]])
 def test_cli_rejects_bad_input_with_an_argparse_error(bad, capsys):
     with pytest.raises(SystemExit) as e:
         rwm.parse_config(bad)
