@@ -1725,6 +1725,67 @@ def macro_type_stats(stats):
     return out
 
 
+# -- what a learned low level learned (python rwm.py probe RUN_DIR) -------------------------------------
+DIRECTIONS = ("ahead", "behind", "right", "left")
+
+
+def direction_of(macro_enc):
+    """(N, 9) MACRO_ENC rows -> (N,) index into DIRECTIONS of the target's bearing in the agent's frame."""
+    fwd, right = macro_enc[:, 5], macro_enc[:, 6]
+    side = np.where(right > 0, 2, 3)
+    return np.where(np.abs(fwd) >= np.abs(right), np.where(fwd > 0, 0, 1), side)
+
+
+@torch.no_grad()
+def probe_low_level(learner, rows=16000, T=64):
+    """On the last `rows` replay steps of a LowLevelLearner: how well the latent keeps the macro (mean
+    |error| of its reconstruction per MACRO_ENC entry, beside predicting each entry's mean), how well the
+    reward head predicts the macro reward (correlation), and the actor's mean action probabilities by
+    macro type and target bearing (DIRECTIONS). -> dict."""
+    D, n, agent = learner.replay.data, learner.replay.size, learner.agent
+    idx = np.arange(max(0, n - rows), n)
+    idx = idx[:len(idx) // T * T].reshape(-1, T)  # (S, T) contiguous sequences; is_first resets the RSSM
+    feat = []
+    for chunk in np.array_split(idx, max(1, len(idx) // 16)):
+        b = dreamer_lite.to_torch({k: v[chunk][:, :, 0] for k, v in D.items()}, learner.space, agent.device)
+        states, _, _ = agent.wm.rssm.observe(agent.wm.encoder(b["obs"]), b["action"], b["is_first"])
+        feat.append(agent.wm.rssm.feat(states).reshape(T * len(chunk), -1))
+    feat, flat = torch.cat(feat), idx.reshape(-1)  # (S*T, F), (S*T,)
+    enc, r, first = D["obs/macro"][flat, 0].astype(float), D["reward"][flat, 0], D["is_first"][flat, 0] > 0
+    rec = agent.wm.decoder.predict(feat)["macro"].double().cpu().numpy()
+    r_hat = agent.wm.twohot.mean(agent.wm.reward(feat)).cpu().numpy()
+    probs = agent.actor.probs(feat).double().cpu().numpy()  # (S*T, A)
+    out = {"rows": len(flat), "macro_error": dict(zip(MACRO_ENC, np.abs(rec - enc).mean(0).round(3).tolist())),
+           "macro_error_of_mean": dict(zip(MACRO_ENC, np.abs(enc - enc.mean(0)).mean(0).round(3).tolist())),
+           "reward_corr": round(float(np.corrcoef(r_hat[~first], r[~first])[0, 1]), 3), "actor": {}}
+    bearing = direction_of(enc)
+    for kind, col in (("frontier", 0), ("digband", 1)):
+        for d, name in enumerate(DIRECTIONS):
+            sel = (enc[:, col] > 0.5) & (bearing == d)
+            if sel.sum():
+                out["actor"][f"{kind}_{name}"] = {"rows": int(sel.sum()), **dict(zip(
+                    envs.VOXELMINE_ACTIONS, probs[sel].mean(0).round(3).tolist()))}
+    return out
+
+
+def probe_main(argv):
+    p = argparse.ArgumentParser(prog="python rwm.py probe", description="What a run's learned low level "
+                                "learned, on its own replay: the macro's reconstruction error, the reward "
+                                "head's correlation, the actor's action probabilities by target bearing.")
+    p.add_argument("run_dir", help="a run folder of `rwm.py --low-level learned` (reads config.json, checkpoint.pt)")
+    p.add_argument("--rows", type=int, default=16000, help="last replay steps to probe")
+    args = p.parse_args(argv)
+    with open(os.path.join(args.run_dir, "config.json")) as f:
+        cfg = Config(**json.load(f))
+    if cfg.low_level != "learned":
+        p.error(f"{args.run_dir} ran the {cfg.low_level} low level; probe needs --low-level learned")
+    learner = LowLevelLearner(envs.VoxelMineEnv().observation_space, cfg, cfg.seed)
+    learner.load_state_dict(torch.load(os.path.join(args.run_dir, "checkpoint.pt"), weights_only=False)["low"])
+    out = probe_low_level(learner, args.rows)
+    print(json.dumps(out, indent=1))
+    return out
+
+
 # -- Table 1 from the run folders ------------------------------------------------------------------------
 def table_rows(evals):
     """Group Table 1 evaluations into rows and average over training seeds.
@@ -1888,6 +1949,8 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["table"]:
         return table_main(argv[1:])
+    if argv[:1] == ["probe"]:
+        return probe_main(argv[1:])
     torch.set_num_threads(1)  # small models; a second thread only slows a busy 2-core machine
     cfg = parse_config(argv)
     out = train(cfg)

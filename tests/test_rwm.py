@@ -404,6 +404,20 @@ def test_cli_with_the_learned_low_level_writes_outputs_and_resumes_exactly(tmp_p
     assert resumed[:2] == first and len(resumed) == 3
     rwm.main(["--steps", "180", "--out", out, "--name", "b"] + TINY + low)
     assert rows_of(os.path.join(out, "b", "metrics.csv")) == resumed  # a killed run resumes exactly
+    pr = rwm.main(["probe", run, "--rows", "128"])
+    assert pr["rows"] == 128 and list(pr["macro_error"]) == list(rwm.MACRO_ENC) and -1 <= pr["reward_corr"] <= 1
+    assert pr["actor"] and all(abs(sum(v for k, v in p.items() if k != "rows") - 1) < 1e-2
+                               for p in pr["actor"].values())
+
+
+def test_probe_bins_targets_by_bearing_and_refuses_a_scripted_run(tmp_path, capsys):
+    enc = np.zeros((5, len(rwm.MACRO_ENC)))
+    enc[:, 5:7] = [(3, 1), (-2, 0), (1, 4), (0, -2), (2, -2)]  # (forward, right)
+    assert [rwm.DIRECTIONS[i] for i in rwm.direction_of(enc)] == ["ahead", "behind", "right", "left", "ahead"]
+    rwm.main(["--steps", "60", "--out", str(tmp_path), "--name", "s"] + TINY + ["--fig-every", "0"])
+    with pytest.raises(SystemExit):
+        rwm.main(["probe", os.path.join(str(tmp_path), "s")])
+    assert "probe needs --low-level learned" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("bad", [["--chooser", "best"], ["--task", "wood"], ["--steps", "-1"],
