@@ -92,7 +92,7 @@ class Config:
     ll_train_ratio: float = _arg(128.0, "learned low level: replayed steps per env step (dreamer_lite "
                                  "VoxelMine default)")
     ll_prefill: int = _arg(1000, "learned low level: env steps of uniform random actions before it trains")
-    ll_progress: float = _arg(0.1, "learned low level: macro reward per cell gained toward the target")
+    ll_progress: float = _arg(1.0, "learned low level: macro reward per cell gained toward the target")
     ll_bonus: float = _arg(1.0, "learned low level: macro reward on arrival")
     ll_cost: float = _arg(0.01, "learned low level: macro reward cost per step")
     ll_macro_scale: float = _arg(100.0, "learned low level: weight of the macro's reconstruction loss (at 1 "
@@ -1001,7 +1001,7 @@ def macro_distance(macro, position):
     return int(max(min(np.abs(t - p).sum(), np.abs(t - p - (0, 1, 0)).sum()) - 1, 0))
 
 
-def macro_reward(env_reward, d_prev, d_now, arrived, progress=0.1, bonus=1.0, cost=0.01):
+def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, cost=0.01):
     """Reward of one low-level step (our design; the paper gives none): the env reward, plus
     `progress` per cell of distance gained (macro_distance; a difference of potentials, so walking
     back and forth earns nothing), `bonus` on arrival, minus `cost` per step."""

@@ -286,7 +286,7 @@ def test_macro_reward_rises_toward_the_target_with_a_bonus_on_arrival():
     d = [rwm.macro_distance(m, p) for p in walk]
     assert d == [4, 3, 2, 1, 0]
     r = [rwm.macro_reward(0.0, a, b, arrived=(b == 0)) for a, b in zip(d, d[1:])]
-    assert r[:3] == pytest.approx([0.09] * 3) and r[3] == pytest.approx(1.09)
+    assert r[:3] == pytest.approx([0.99] * 3) and r[3] == pytest.approx(1.99)
     away, back = rwm.macro_reward(0.0, 3, 4, False), rwm.macro_reward(0.0, 4, 3, False)
     assert away < 0 and away + back == pytest.approx(-0.02)  # back and forth earns only the step costs
     dig = rwm.Macro(rwm.DIGBAND, (2, 4, 3), 0)  # the block under the cell in front: within reach at (2, 5, 3)
@@ -319,7 +319,7 @@ def test_learned_low_level_ends_a_frontier_macro_on_arrival_with_a_terminal_row(
     assert done and a is None and low.outcome == "arrived" and learner.replay.size == 2
     last = {k: v[1, 0] for k, v in learner.replay.data.items()}
     assert last["is_terminal"] == 1 and last["is_first"] == 0
-    assert last["reward"] == pytest.approx(0.1 * 2 + 1.0 - 0.01)  # 2 cells gained, arrival, one step
+    assert last["reward"] == pytest.approx(1.0 * 2 + 1.0 - 0.01)  # 2 cells gained, arrival, one step
     assert list(last["obs/macro"][5:8]) == [0, 0, 0]  # the target is where the agent stands
     first = {k: v[0, 0] for k, v in learner.replay.data.items()}
     assert first["is_first"] == 1 and list(first["obs/macro"][5:8]) == [2, 0, 0]
