@@ -18,6 +18,7 @@ Run:  python rwm.py --task diamond --steps 30000   # learned high level, then Ta
       python rwm.py --low-level learned --chooser uniform --steps 40000  # dreamer_lite as the low level
       python rwm.py --chooser greedy --steps 0       # ablation: greedy s_n choice, evaluation only
       python rwm.py table                            # Table 1 from the run folders (mean ± s.e. over seeds)
+      python rwm.py probe runs/rwm/<name>            # what a learned low level learned
 """
 import argparse
 import collections
@@ -1742,9 +1743,11 @@ def probe_low_level(learner, rows=16000, T=64):
     |error| of its reconstruction per MACRO_ENC entry, beside predicting each entry's mean), how well the
     reward head predicts the macro reward (correlation), and the actor's mean action probabilities by
     macro type and target bearing (DIRECTIONS). -> dict."""
-    D, n, agent = learner.replay.data, learner.replay.size, learner.agent
-    idx = np.arange(max(0, n - rows), n)
-    idx = idx[:len(idx) // T * T].reshape(-1, T)  # (S, T) contiguous sequences; is_first resets the RSSM
+    D, rep, agent = learner.replay.data, learner.replay, learner.agent
+    m = min(rows, rep.size) // T * T
+    if m == 0:
+        raise ValueError(f"the replay holds {rep.size} steps; probing needs rows >= T = {T} of them")
+    idx = ((rep.ptr - m + np.arange(m)) % rep.capacity).reshape(-1, T)  # (S, T) the newest steps, in order
     feat = []
     for chunk in np.array_split(idx, max(1, len(idx) // 16)):
         b = dreamer_lite.to_torch({k: v[chunk][:, :, 0] for k, v in D.items()}, learner.space, agent.device)
@@ -1781,7 +1784,10 @@ def probe_main(argv):
         p.error(f"{args.run_dir} ran the {cfg.low_level} low level; probe needs --low-level learned")
     learner = LowLevelLearner(envs.VoxelMineEnv().observation_space, cfg, cfg.seed)
     learner.load_state_dict(torch.load(os.path.join(args.run_dir, "checkpoint.pt"), weights_only=False)["low"])
-    out = probe_low_level(learner, args.rows)
+    try:
+        out = probe_low_level(learner, args.rows)
+    except ValueError as e:
+        p.error(str(e))
     print(json.dumps(out, indent=1))
     return out
 

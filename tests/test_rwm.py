@@ -408,6 +408,8 @@ def test_cli_with_the_learned_low_level_writes_outputs_and_resumes_exactly(tmp_p
     assert pr["rows"] == 128 and list(pr["macro_error"]) == list(rwm.MACRO_ENC) and -1 <= pr["reward_corr"] <= 1
     assert pr["actor"] and all(abs(sum(v for k, v in p.items() if k != "rows") - 1) < 1e-2
                                for p in pr["actor"].values())
+    with pytest.raises(SystemExit):  # fewer rows than one probed sequence
+        rwm.main(["probe", run, "--rows", "10"])
 
 
 def test_probe_bins_targets_by_bearing_and_refuses_a_scripted_run(tmp_path, capsys):
