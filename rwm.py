@@ -1732,7 +1732,7 @@ DIRECTIONS = ("ahead", "behind", "right", "left")
 
 def direction_of(macro_enc):
     """(N, 9) MACRO_ENC rows -> (N,) index into DIRECTIONS of the target's bearing in the agent's frame."""
-    fwd, right = macro_enc[:, 5], macro_enc[:, 6]
+    fwd, right = macro_enc[:, MACRO_ENC.index("forward")], macro_enc[:, MACRO_ENC.index("right")]
     side = np.where(right > 0, 2, 3)
     return np.where(np.abs(fwd) >= np.abs(right), np.where(fwd > 0, 0, 1), side)
 
@@ -1755,14 +1755,15 @@ def probe_low_level(learner, rows=16000, T=64):
         feat.append(agent.wm.rssm.feat(states).reshape(T * len(chunk), -1))
     feat, flat = torch.cat(feat), idx.reshape(-1)  # (S*T, F), (S*T,)
     enc, r, first = D["obs/macro"][flat, 0].astype(float), D["reward"][flat, 0], D["is_first"][flat, 0] > 0
-    rec = agent.wm.decoder.predict(feat)["macro"].double().cpu().numpy()
-    r_hat = agent.wm.twohot.mean(agent.wm.reward(feat)).cpu().numpy()
+    rec = agent.wm.decoder.predict(feat)["macro"].double().cpu().numpy()  # (S*T, 9), as enc
+    r_hat = agent.wm.twohot.mean(agent.wm.reward(feat)).cpu().numpy()  # (S*T,), as r
     probs = agent.actor.probs(feat).double().cpu().numpy()  # (S*T, A)
     out = {"rows": len(flat), "macro_error": dict(zip(MACRO_ENC, np.abs(rec - enc).mean(0).round(3).tolist())),
            "macro_error_of_mean": dict(zip(MACRO_ENC, np.abs(enc - enc.mean(0)).mean(0).round(3).tolist())),
            "reward_corr": round(float(np.corrcoef(r_hat[~first], r[~first])[0, 1]), 3), "actor": {}}
     bearing = direction_of(enc)
-    for kind, col in (("frontier", 0), ("digband", 1)):
+    for kind in ("frontier", "digband"):
+        col = MACRO_ENC.index(f"is_{kind}")
         for d, name in enumerate(DIRECTIONS):
             sel = (enc[:, col] > 0.5) & (bearing == d)
             if sel.sum():
