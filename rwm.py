@@ -1835,22 +1835,26 @@ def table_rows(evals):
 
 
 def table_markdown(rows):
-    """Table 1 as a markdown table: SR / SL / SVR per task, mean ± s.e."""
-    out = ["| agent | training steps | seeds | stone | iron | gold | diamond |", "|---|---|---|---|---|---|---|"]
+    """Table 1 as a markdown table: SR / SL per task and SVR, mean ± s.e. All tasks are scored on the
+    same episodes played to the budget (envs.evaluate_ladder), so SVR (alive at the end) is one number
+    per row; the paper's SVR differs per task because its episodes end on success."""
+    out = ["| agent | training steps | seeds | stone | iron | gold | diamond | SVR |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cells = []
         for t in envs.VOXELMINE_TASKS:
             m = r[t]
             sl = "–" if m["SL"] != m["SL"] else f"{m['SL']:.0f}"
-            cells.append(f"{m['SR']:.2f}±{m['SR_se']:.2f} / {sl} / {m['SVR']:.2f}±{m['SVR_se']:.2f}")
+            cells.append(f"{m['SR']:.2f}±{m['SR_se']:.2f} / {sl}")
+        svr = r[envs.VOXELMINE_TASKS[-1]]
         seeds = ",".join(map(str, r["seeds"])) if r["budget"] else "–"
-        out.append(f"| {r['label']} | {r['budget'] or '–'} | {seeds} | " + " | ".join(cells) + " |")
+        out.append(f"| {r['label']} | {r['budget'] or '–'} | {seeds} | " + " | ".join(cells)
+                   + f" | {svr['SVR']:.2f}±{svr['SVR_se']:.2f} |")
     return "\n".join(out)
 
 
 def table_main(argv=None):
     p = argparse.ArgumentParser(prog="python rwm.py table",
-                                description="RWM Table 1 (SR / SL / SVR per task, mean ± s.e. over training "
+                                description="RWM Table 1 (SR / SL per task and SVR, mean ± s.e. over training "
                                             "seeds) from the run folders' evaluations.")
     p.add_argument("--runs", default="runs", help="folder holding rwm/, dreamer_lite/ and envs/voxelmine/")
     p.add_argument("--eval-seed", type=int, default=envs.EVAL_WORLDS_START, help="first evaluation world")
@@ -1872,7 +1876,7 @@ def table_main(argv=None):
     if not evals:
         raise SystemExit(f"no evaluations on worlds {args.eval_seed}.. ({args.episodes} episodes) under {args.runs}")
     md = table_markdown(table_rows(evals))
-    print(f"Table 1, worlds {args.eval_seed:,}..{args.eval_seed + args.episodes - 1:,}, SR / SL / SVR "
+    print(f"Table 1, worlds {args.eval_seed:,}..{args.eval_seed + args.episodes - 1:,}, SR / SL per task, SVR "
           f"(mean ± s.e.; one run: binomial s.e.); {len(evals)} evaluations, {skipped} on other worlds skipped\n")
     print(md)
     if args.out:

@@ -286,4 +286,5 @@ def test_table_rows_mean_and_standard_error_over_seeds(tmp_path):
     run.mkdir(parents=True)
     (run / "eval_s40000.json").write_text(json.dumps(fake_eval(0, 0.2, 0.6)))
     md = rwm.main(["table", "--runs", str(tmp_path)])
-    assert "| RWM learned | 40000 | 0 | 0.20±0.03 / 100 / 0.60±0.03" in md
+    assert "| RWM learned | 40000 | 0 | 0.20±0.03 / 100 | 0.20±0.03 / 100 |" in md  # SR / SL per task
+    assert md.splitlines()[-1].endswith("| 0.60±0.03 |")  # SVR once per row
