@@ -256,20 +256,24 @@ class Chasing(Behavior):
 
 class Peekaboo(Behavior):
     """Animate, contingent on the gaze: hides behind an occluder, peeks out past its edge now and then,
-    and comes all the way out towards the curious agent while the gaze is on its quadrant, hiding again
-    when the gaze leaves. Its state depends on the learner's own actions (a in the model's input). The
-    peeks are the sign of itself it gives to a short glance (without them no progress-driven learner
-    ever finds it); staying is what brings it fully out. Deterministic: a peek starts every 10 steps
-    (out to the occluder's edge, a step there, back), the gaze is answered at once, 0.4 m/step, always
-    around the left side. Stochastic: 6-14 steps between peeks, a random 0-2 step delay before each
-    answer to the gaze, a random side per emergence, speed in [0.3, 0.5] m/step."""
+    and plays peekaboo while the gaze is on its quadrant: out towards the curious agent, a beat there,
+    back into hiding, out again round the other side, for as long as it is watched; it hides when the
+    gaze leaves. Its state depends on the learner's own actions (a in the model's input). The peeks are
+    the sign of itself it gives to a short glance (without them no progress-driven learner ever finds
+    it); staying is what brings it out and keeps the game going. Deterministic: a peek starts every 10
+    steps (out to the occluder's edge, a step there, back), the gaze is answered at once, 0.4 m/step,
+    3 steps out in the open, alternating sides. Stochastic: 6-14 steps between peeks, a random 0-2 step
+    delay before each answer to the gaze, a random side per emergence, 2-4 steps in the open, speed in
+    [0.3, 0.5] m/step."""
 
     animate = True
     HIDE, SIDE, OUT = (1.0, 0.0), (0.2, 0.95), (-0.8, 0.0)  # (radial, tangential) way points
     PEEK_EVERY, PEEK_OUT = 10, 4  # steps from one peek's start to the next; steps heading for the edge
+    HOLD = 3  # steps out in the open before a watched peekaboo hides again
 
     def reset(self):
         self.progress, self.delay, self.was_gazed, self.side, self.speed = 0.0, 0, False, 1.0, 0.4
+        self.heading, self.held, self.hold = 2.0, 0, self.HOLD  # the game's state while watched
         self.clock = 0  # steps since the last peek started (counted only while unwatched)
         self.period = self.PEEK_EVERY
         return [self.area.local(*self.HIDE)]
@@ -284,10 +288,10 @@ class Peekaboo(Behavior):
         return self.area.local(r1 + (r2 - r1) * s, t1 + (t2 - t1) * s)
 
     def goal(self, gazed):
-        """Arc parameter the agent heads for: out (2) while watched, else the edge (1) during a peek's
-        first PEEK_OUT steps and the hiding spot (0) otherwise."""
+        """Arc parameter the agent heads for: the game's (out or hiding) while watched, else the edge (1)
+        during a peek's first PEEK_OUT steps and the hiding spot (0) otherwise."""
         if gazed:
-            return 2.0
+            return self.game()
         self.clock += 1
         if self.clock >= self.period:  # a new peek
             self.clock = 0
@@ -296,9 +300,23 @@ class Peekaboo(Behavior):
                 self.side = 1.0 if self.rng.random() < 0.5 else -1.0
         return 1.0 if self.clock < self.PEEK_OUT else 0.0
 
+    def game(self):
+        """While watched: out (2), `hold` steps there, back into hiding (0), out again round the other side
+        (stochastic: a random side and hold)."""
+        if self.heading == 2.0 and self.progress >= 2.0:
+            self.held += 1
+            if self.held > self.hold:
+                self.heading = 0.0
+        elif self.heading == 0.0 and self.progress <= 0.0:
+            self.heading, self.held = 2.0, 0
+            self.side = (1.0 if self.rng.random() < 0.5 else -1.0) if self.stochastic else -self.side
+            self.hold = int(self.rng.integers(2, 5)) if self.stochastic else self.HOLD
+        return self.heading
+
     def targets(self, pos, gazed):
         if gazed != self.was_gazed:  # the gaze arrived or left: (maybe) wait, then answer
             self.was_gazed = gazed
+            self.heading, self.held = 2.0, 0  # a new game starts by coming out
             if self.stochastic:
                 self.delay = int(self.rng.integers(0, 3))
                 self.speed = self.rng.uniform(0.3, 0.5)

@@ -166,7 +166,7 @@ def look(env, quadrant: int) -> None:
 @pytest.mark.parametrize("stochastic", [False, True])
 def test_peekaboo_comes_out_when_looked_at(stochastic):
     """Fully out (past the occluder's edge, arc > 1) only while watched; back within a few steps of the
-    gaze leaving; and in view for most of a held gaze."""
+    gaze leaving; and in view for most of a held gaze (its game hides it now and then)."""
     env = PlayroomEnv("mixture", "peekaboo", stochastic)
     env.reset(seed=0)
     beh = env.behaviors[3]
@@ -179,11 +179,32 @@ def test_peekaboo_comes_out_when_looked_at(stochastic):
     assert np.mean(out_gazed) > 0.5 and np.mean(out_not) < 0.1
     look(env, 3)
     seen = [env.step(0)[0] is not None and env.visible()[6] for _ in range(30)]
-    assert np.mean(seen) > 0.85  # a held gaze sees it nearly all the time
+    assert np.mean(seen) > 0.65  # a held gaze sees it most of the time
     look(env, 1)
     for _ in range(8):  # 0.3 m/step at least: from out (arc 2) back past the edge in <= 8 steps
         env.step(0)
     assert beh.progress <= 1.0
+
+
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_peekaboo_plays_while_watched(stochastic):
+    """A held gaze keeps the game going: out, back into hiding, out again, every ~15 steps, round the
+    other side each time (deterministic) or a random side (stochastic)."""
+    env = PlayroomEnv("mixture", "peekaboo", stochastic)
+    env.reset(seed=0)
+    look(env, 3)
+    beh, seen, sides = env.behaviors[3], [], []
+    for _ in range(90):
+        env.step(0)
+        seen.append(env.visible()[6])
+        sides.append(beh.side)
+    emerges = np.flatnonzero(np.diff(seen) > 0) + 1  # hidden -> in view, while watched all along
+    assert 4 <= len(emerges) <= 8 and np.all(np.diff(emerges) >= 10)
+    switched = np.diff(np.array(sides)[emerges]) != 0  # the side of each emergence against the last
+    if not stochastic:
+        assert switched.all() and len(set(np.diff(emerges))) == 1  # alternating, one fixed rhythm
+    else:
+        assert 0 < switched.sum() < len(switched)  # random sides: some switches, some repeats
 
 
 @pytest.mark.parametrize("stochastic", [False, True])
@@ -215,9 +236,7 @@ def test_peekaboo_hidden_behind_occluder():
             break
     look(env, 3)  # look straight at it without giving it time to react
     assert env.visible()[6] == 0.0  # in the FOV but behind the occluder
-    for _ in range(30):
-        env.step(0)
-    assert env.visible()[6] == 1.0  # it came out
+    assert max(env.step(0)[0] is not None and env.visible()[6] for _ in range(10)) == 1.0  # it came out
 
 
 @pytest.mark.parametrize("stochastic", [False, True])
