@@ -781,7 +781,7 @@ def validation_set(behavior, stochastic=False, n=8, seed=0, T=40):
     The gaze is fixed on the behaviour's quadrant (quadrant 3 for animate behaviours, its mixture
     quadrant otherwise) and each trajectory has the crafted variation of Section 6 (the paper's
     Appendix F is missing; these are our choices): reaching with its three objects at new random
-    places; peekaboo watched from the start (it comes out), left at a random step and watched again a
+    places; peekaboo watched from the start (it comes out and plays), left at a random step and watched again a
     few steps later (the gaze's effect is what there is to predict in a contingent behaviour); static at a new random place;
     every other behaviour from a new phase (a random number of warm-up steps).
     Returns obs (n, T + 1, OBS_DIM) float32, actions (n, T) int64 (action t leads from obs t to t+1),

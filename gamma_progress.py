@@ -55,6 +55,9 @@ class Config:
     gamma_fast: float = arg(0.0, "not in the paper: reward against θ_fast, an EMA of θ_new at this rate (0: θ_new)")
     group_rate: float = arg(0.01, "per-group progress (not in the paper, see the README): reward Σ_k f_k ρ_k, ρ_k an "
                                   "EMA of group k's progress at this rate per window (0: Eq. 6 per window, as printed)")
+    credit_frames: str = arg("shown", "with --group-rate > 0, f_k counts the output frames that show group k's agents "
+                                      "(shown) or whose gaze rests on quadrant k, hidden agents included (gazed)",
+                             choices=("shown", "gazed"))
     tau_in: int = arg(4, "world-model input window τ_in (steps)")
     tau_out: int = arg(2, "world-model output window τ_out (steps)")
     hidden: int = arg(64, "LSTM and MLP width of each component network")
@@ -296,12 +299,13 @@ class GammaProgress:
 
     trains_controller = True
 
-    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0, group_rate=0.01, mixture=False):
+    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0, group_rate=0.01, mixture=False,
+                 credit_frames="shown"):
         self.theta_new, self.gamma, self.ce_weight, self.gamma_fast = world_model, gamma, ce_weight, gamma_fast
         self.theta_old = frozen_copy(world_model)  # θ_old starts at θ_new = θ_0
         self.mixture, self.k = mixture, 0  # k: world-model updates so far
         self.theta_fast = frozen_copy(world_model) if gamma_fast else world_model
-        self.group_rate = group_rate
+        self.group_rate, self.credit_frames = group_rate, credit_frames
         self.rho = world_model.slot_valid.new_zeros(len(world_model.slot_valid))  # ρ_k (K,), on the model's device
 
     @torch.no_grad()
@@ -330,8 +334,17 @@ class GammaProgress:
         return (self.frames_shown(x) * self.rho[:, None]).sum(0)
 
     def frames_shown(self, x):
-        """f_k: the share of the window's output frames that show group k, (K, B)."""
-        return self.theta_new.targets(x)[1].amax(-1).mean(-1)
+        """f_k: the share of the window's output frames that show group k, (K, B). credit_frames "gazed":
+        that look at quadrant k (group k's), whether or not its agents are in view (our variant: a hidden
+        agent's m = 0 is also what component k predicts, e.g. peekaboo behind its occluder)."""
+        if self.credit_frames == "shown":
+            return self.theta_new.targets(x)[1].amax(-1).mean(-1)
+        ego = x[:, self.theta_new.tau_in:, -2:]  # (B, τ_out, 2): cos, sin of the gaze
+        gaze = torch.rad2deg(torch.atan2(ego[..., 1], ego[..., 0]))
+        k = torch.round((gaze - 45.0) / 90.0).remainder(4)  # nearest quadrant bearing 45 + 90 k (envs.gazed_quadrant)
+        off = torch.remainder(gaze - (45.0 + 90.0 * k) + 180.0, 360.0) - 180.0
+        f = F.one_hot(k.long(), 4).float() * (off.abs() <= envs.FOV_DEG / 2)[..., None]  # (B, τ_out, 4)
+        return f.mean(1).T
 
     @torch.no_grad()
     def update(self, x, a, wm_loss):
@@ -493,7 +506,7 @@ def adam(params, lr):
 
 def gamma_signal(world_model, cfg):
     return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.gamma_fast, cfg.group_rate,
-                         cfg.theta_old == "mixture")
+                         cfg.theta_old == "mixture", cfg.credit_frames)
 
 
 def train(cfg, make_signal=gamma_signal, method="gamma"):

@@ -2,6 +2,7 @@
 on validation cases, the end-to-end run (outputs, resume, determinism) and bad input."""
 import csv
 import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -110,6 +111,20 @@ def test_group_progress_is_an_ema_of_each_groups_progress_where_it_is_shown():
     # replayed later, the same windows are credited with the ρ of that time (--q-reward current)
     sig.rho = torch.tensor([0.0, 4.0, 1.0, 1.0])
     assert torch.allclose(sig.credit(None), torch.tensor([0.0, 0.5 * 0.0 + 0.5 * 4.0, 1.0]))
+
+
+def test_gazed_credit_frames_count_the_quadrant_looked_at_even_when_its_agent_hides():
+    """--credit-frames gazed: f_k is the share of output frames whose gaze rests on quadrant k, a hidden
+    peekaboo (all masks 0) included; "shown" gives such a window no credit at all."""
+    env = envs.PlayroomEnv("mixture", "peekaboo")
+    shown, gazed = (gp.GammaProgress(tiny_model(env), credit_frames=c) for c in ("shown", "gazed"))
+    x = torch.zeros(2, 6, envs.OBS_DIM)  # (B, τ_in + τ_out, D), every agent out of view
+    deg = torch.tensor([[315.0, 315.0], [315.0, 0.0]])  # output frames: on quadrant 3; then between 3 and 0
+    x[:, 4:, -2], x[:, 4:, -1] = torch.cos(torch.deg2rad(deg)), torch.sin(torch.deg2rad(deg))
+    assert torch.equal(shown.frames_shown(x), torch.zeros(4, 2))
+    assert torch.allclose(gazed.frames_shown(x), torch.tensor([[0, 0], [0, 0], [0, 0], [1.0, 0.5]]))
+    x[:, 4:, -2:] = torch.tensor([math.cos(math.radians(40.0)), math.sin(math.radians(40.0))])  # inside q0's view
+    assert torch.allclose(gazed.frames_shown(x)[0], torch.ones(2))
 
 
 def test_reward_scale_divide_uses_the_running_scale_without_updating_it():
