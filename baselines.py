@@ -276,14 +276,16 @@ SWEEP_AXES = ("method", "world", "animate", "stochastic", "seed", "steps", "out"
 
 def stale_runs(configs):
     """Run folders whose config.json differs from the config the sweep would run there (a finished run
-    is reused only if it ran the same config). Returns a list of (run folder, first differing field)."""
+    is reused only if it ran the same config). A field the stored config lacks was added later and reads
+    as its default (new fields default to the old behaviour). Returns a list of (run folder, first
+    differing field)."""
     stale = []
     for c in configs:
         path = os.path.join(run_dir(c), "config.json")
         if not os.path.exists(path):
             continue
         with open(path) as f:
-            have = json.load(f)
+            have = {**json.loads(json.dumps(dataclasses.asdict(type(c)()))), **json.load(f)}
         want = json.loads(json.dumps({**dataclasses.asdict(dataclasses.replace(c, out=os.path.join(c.out, c.method))),
                                       "method": c.method}))
         diff = [k for k in sorted(set(want) | set(have)) if k not in IGNORED_FIELDS and want.get(k) != have.get(k)]

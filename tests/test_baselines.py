@@ -296,6 +296,14 @@ def test_set_reaches_every_runs_config_and_a_stale_run_is_not_reused(tmp_path, c
         bl.compare_main(argv)  # the defaults differ from the run there too
     bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "quiet=false"])
     assert "1 runs done, 0 to go" in capsys.readouterr().out  # the same config: reused
+    path = tmp_path / "random" / "mixture_chasing_s0" / "config.json"
+    older = {k: v for k, v in json.load(open(path)).items() if k != "credit_frames"}  # a run from before a field
+    path.write_text(json.dumps(older))
+    bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
+    assert "1 runs done, 0 to go" in capsys.readouterr().out  # the missing field reads as its default
+    with pytest.raises(SystemExit):  # ... so it differs from any other value
+        bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "credit_frames=gazed"])
+    assert "(credit_frames)" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("bad", [["gama=0.9"], ["wm_lr"], ["wm_lr=ten"], ["absolute_pos=maybe"], ["seed=3"]])
