@@ -654,12 +654,12 @@ def require_fresh(parser, configs):
 
 # Each row adds one departure to the row above; the last row is gamma_progress's default Config.
 LADDER = (("printed (Algorithm 1)", gp.PRESETS["printed"]),
-          ("+ one update round every 4th step", dict(update_every=4)),
-          ("+ reward normalisation (running RMS)", dict(reward_norm=gp.Config.reward_norm)),
-          ("+ per-group progress (credit as stored)", dict(group_rate=gp.Config.group_rate)),
-          ("+ replay with the current credit", dict(q_reward="current")),
+          ("+ one update every 4th step", dict(update_every=4)),
+          ("+ reward normalisation (RMS)", dict(reward_norm=gp.Config.reward_norm)),
+          ("+ per-group progress, stored credit", dict(group_rate=gp.Config.group_rate)),
+          ("+ current credit on replay", dict(q_reward="current")),
           ("+ ε decay over 20% of the run", dict(eps_per_step=0.0)),
-          ("+ displacement outputs (= defaults)", dict(absolute_pos=False)))
+          ("+ displacement outputs = defaults", dict(absolute_pos=False)))
 
 
 def ladder_configs(out, behaviors, seeds, steps):
