@@ -770,6 +770,8 @@ def compare_main(argv):
     if not args.no_run:
         run_sweep(configs, args.workers, args.ray)
     results = load_results(configs)
+    if not results:
+        p.error(f"no finished runs under {out} to aggregate (run the sweep without --no-run first)")
     print(f"aggregating {len(results)} of {len(configs)} runs")
     human = figure5a(results)
     md = tables_markdown(results) + ("\n" + figure5a_markdown(human) if human else "")

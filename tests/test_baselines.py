@@ -306,6 +306,12 @@ def test_set_reaches_every_runs_config_and_a_stale_run_is_not_reused(tmp_path, c
     assert "(credit_frames)" in capsys.readouterr().err
 
 
+def test_no_run_with_nothing_finished_is_a_clear_error(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        bl.compare_main(["--quick", "--no-run", "--out", str(tmp_path)])
+    assert "no finished runs" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("bad", [["gama=0.9"], ["wm_lr"], ["wm_lr=ten"], ["absolute_pos=maybe"], ["seed=3"]])
 def test_set_rejects_unknown_fields_and_bad_values(bad):
     with pytest.raises(ValueError, match="--set"):
