@@ -270,7 +270,8 @@ def _done(cfg):
     return os.path.exists(os.path.join(run_dir(cfg), "summary.json"))
 
 
-IGNORED_FIELDS = ("quiet", "resume")  # config.json fields that do not change a run's numbers
+# config.json fields that do not change a run's numbers (out: a sweep folder moved elsewhere holds the same runs)
+IGNORED_FIELDS = ("quiet", "resume", "out")
 SWEEP_AXES = ("method", "world", "animate", "stochastic", "seed", "steps", "out", "name")  # not for --set
 
 

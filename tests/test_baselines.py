@@ -4,6 +4,7 @@ import dataclasses
 import json
 import importlib.util
 import os
+import shutil
 from collections import deque
 
 import numpy as np
@@ -304,6 +305,9 @@ def test_set_reaches_every_runs_config_and_a_stale_run_is_not_reused(tmp_path, c
     with pytest.raises(SystemExit):  # ... so it differs from any other value
         bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "credit_frames=gazed"])
     assert "(credit_frames)" in capsys.readouterr().err
+    shutil.copytree(tmp_path / "random", tmp_path / "moved" / "random")  # a sweep folder moved elsewhere
+    bl.compare_main(argv[:-1] + [str(tmp_path / "moved"), "--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
+    assert "1 runs done, 0 to go" in capsys.readouterr().out  # is still the same runs
 
 
 def test_no_run_with_nothing_finished_is_a_clear_error(tmp_path, capsys):
