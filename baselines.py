@@ -281,12 +281,13 @@ def stale_runs(configs):
     as its default (new fields default to the old behaviour). Returns a list of (run folder, first
     differing field)."""
     stale = []
+    defaults = json.loads(json.dumps(dataclasses.asdict(type(configs[0])()))) if configs else {}
     for c in configs:
         path = os.path.join(run_dir(c), "config.json")
         if not os.path.exists(path):
             continue
         with open(path) as f:
-            have = {**json.loads(json.dumps(dataclasses.asdict(type(c)()))), **json.load(f)}
+            have = {**defaults, **json.load(f)}
         want = json.loads(json.dumps({**dataclasses.asdict(dataclasses.replace(c, out=os.path.join(c.out, c.method))),
                                       "method": c.method}))
         diff = [k for k in sorted(set(want) | set(have)) if k not in IGNORED_FIELDS and want.get(k) != have.get(k)]

@@ -343,7 +343,7 @@ class GammaProgress:
         gaze = torch.rad2deg(torch.atan2(ego[..., 1], ego[..., 0]))
         k = torch.round((gaze - 45.0) / 90.0).remainder(4)  # nearest quadrant bearing 45 + 90 k (envs.gazed_quadrant)
         off = torch.remainder(gaze - (45.0 + 90.0 * k) + 180.0, 360.0) - 180.0
-        f = F.one_hot(k.long(), 4).float() * (off.abs() <= envs.FOV_DEG / 2)[..., None]  # (B, τ_out, 4)
+        f = F.one_hot(k.long(), len(self.rho)).float() * (off.abs() <= envs.FOV_DEG / 2)[..., None]  # (B, τ_out, K)
         return f.mean(1).T
 
     @torch.no_grad()
