@@ -333,12 +333,11 @@ class Encoder(nn.Module):
             kind = obs_kind(sp)
             if kind == "image":
                 x = x.reshape(-1, *sp.shape).permute(0, 3, 1, 2) / 255.0 - 0.5  # (N, C, H, W)
-            elif kind == "ids":  # an embedding lookup written as one-hot @ table: the same values, and a
-                # backward that is one matmul instead of embedding's index sort (the slow part on CPU)
-                ids = (x.reshape(-1, math.prod(sp.shape)) - self.low[key]).unsqueeze(-1)  # (N, cells, 1)
+            elif kind == "ids":  # the embedding lookup as index_select: the same values, and a backward
+                # that is one index_add instead of embedding's index sort (the slow part on CPU)
                 table = self.embeds[key].weight  # (num_ids, E)
-                onehot = torch.zeros(*ids.shape[:2], len(table), device=x.device).scatter_(-1, ids, 1.0)
-                x = (onehot @ table).flatten(1)  # (N, cells * E)
+                rows = table.index_select(0, x.reshape(-1) - self.low[key])  # (N * cells, E)
+                x = rows.reshape(-1, math.prod(sp.shape) * table.shape[1])  # (N, cells * E)
             else:
                 x = symlog(x.reshape(-1, math.prod(sp.shape)))  # DreamerV3: symlog inputs
             outs.append(self.nets[key](x).reshape(*lead, -1))

@@ -285,7 +285,7 @@ def test_critic_loss_equals_the_sum_of_its_two_cross_entropies():
 
 
 def test_onehot_embedding_equals_the_lookup():
-    """The ids encoder writes nn.Embedding's lookup as one-hot @ table: the same values, the same gradient."""
+    """The ids encoder writes nn.Embedding's lookup as index_select: the same values, the same gradient."""
     torch.manual_seed(0)
     space = gym.spaces.Box(2, 6, (3, 2, 2), np.int32)  # ids 2..6
     enc = dl.Encoder(gym.spaces.Dict({"cube": space}), units=8, layers=2, cnn_depth=4, id_embed=3)
