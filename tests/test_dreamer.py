@@ -810,6 +810,35 @@ def test_bench_update_cost_against_an_older_version(env_id):
 
 
 @pytest.mark.bench
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "VoxelMine-v0"])
+def test_bench_update_overhead_floor(env_id):
+    """How much of an update at the env's defaults is per-op overhead: the same update with one sequence
+    and one imagination start (the same ops and loops, ~1/128 of the arithmetic) against the defaults,
+    interleaved update by update, 2 threads; medians."""
+    torch.set_num_threads(2)
+    cfg = dl.parse_config(["--env", env_id, "--task", "diamond"])
+    env = dl.make_vector_env(cfg)
+    replay = dl.random_replay(env, cfg, 600, np.random.default_rng(0))
+    sizes = {"defaults": (cfg.batch_size, cfg.imag_starts), "floor": (1, 1)}
+    agents = {name: dl.Agent(env.single_observation_space, env.single_action_space.n,
+                             dataclasses.replace(cfg, imag_starts=starts), torch.device("cpu"))
+              for name, (_, starts) in sizes.items()}
+    ms = {name: [] for name in agents}
+    for i in range(33):
+        for name, agent in agents.items():
+            batch = dl.to_torch(replay.sample(sizes[name][0], cfg.seq_len), env.single_observation_space, "cpu")
+            t0 = time.perf_counter()
+            agent.update(batch)
+            if i >= 3:
+                ms[name].append(1000 * (time.perf_counter() - t0))
+    med = {name: float(np.median(v)) for name, v in ms.items()}
+    print(f"\n{env_id} defaults, 2 threads, ms per update: {med['defaults']:.1f}; with B = 1 and one imagination "
+          f"start {med['floor']:.1f} ({100 * med['floor'] / med['defaults']:.0f}%)")
+    torch.set_num_threads(1)
+    assert med["floor"] < med["defaults"]
+
+
+@pytest.mark.bench
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_bench_cartpole_return_450_within_50k_steps(seed, tmp_path, monkeypatch):
     """CartPole target: mean return of 20 consecutive training episodes >= 450 within 50,000 env steps, in at
