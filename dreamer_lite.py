@@ -9,7 +9,7 @@ losses and the actor-critic update from here; none of them reads a config or glo
   RSSM (any embedding in), WorldModel(encoder, decoder, rssm, ...) with .loss and .imagine, kl_losses,
   TwoHot, symlog/symexp, mlp, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
 
-Run:  python dreamer_lite.py --env CartPole-v1  (its defaults: train ratio 1024, imagined continue probabilities)
+Run:  python dreamer_lite.py --env CartPole-v1  (its defaults: imagined continue probabilities, 3x learning rates)
       python dreamer_lite.py --env VoxelMine-v0 --task diamond --steps 40000 --ladder_episodes 200  (a Table 1 row)
       python dreamer_lite.py --env CartPole-v1 --profile 30 --threads 2  (where one update's time goes)
 """
@@ -97,9 +97,10 @@ class Config:
 # Per-environment defaults, as DreamerV3's configs have them: parse_config applies the env's entry to every
 # flag the command line leaves out (Config() itself keeps the generic defaults). Each with its reason.
 ENV_DEFAULTS = {
-    "CartPole-v1": ({"train_ratio": 1024.0, "imag_cont": "prob"},
-                    "the settings that reached 450 within 50k steps on 3/3 seeds; at ratio 256 or with 0/1 "
-                    "continue flags runs plateaued at 200-300 (docs/EXPERIMENTS.md)"),
+    "CartPole-v1": ({"imag_cont": "prob", "wm_lr": 3e-4, "actor_lr": 1e-4, "critic_lr": 1e-4},
+                    "reached 450 within 50k steps on 3/3 seeds in 26-46 minutes; at DreamerV3's learning rates "
+                    "ratio 256 plateaued at 200-300 and ratio 1024 took 68-84 minutes; with 0/1 continue "
+                    "flags runs plateaued too (docs/EXPERIMENTS.md)"),
     "VoxelMine-v0": ({"train_ratio": 128.0, "eval_every": 10_000, "eval_episodes": 3},
                      "an update costs ~3x a CartPole one (the block-id cube), so ratio 128 keeps 40k env steps "
                      "near 40 minutes on one core; evaluation episodes run to the 3,000-step budget"),

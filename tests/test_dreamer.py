@@ -841,16 +841,15 @@ def test_bench_update_overhead_floor(env_id):
 @pytest.mark.bench
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_bench_cartpole_return_450_within_50k_steps(seed, tmp_path, monkeypatch):
-    """CartPole target: mean return of 20 consecutive training episodes >= 450 within 50,000 env steps, in at
-    most 60 minutes on 2 cores, with train ratio 1024, the imagined continue probability and --compile
-    (each seed alone on the two cores)."""
+    """CartPole target at its defaults (ENV_DEFAULTS): mean return of 20 consecutive training episodes >= 450
+    within 50,000 env steps, in at most 30 minutes on 2 cores (each seed alone, two threads)."""
     monkeypatch.chdir(tmp_path)
-    cfg = dl.Config(env="CartPole-v1", steps=50_000, seed=seed, threads=2, train_ratio=1024, imag_cont="prob",
-                    compile=True, target_return=450, quiet=True, plots=False, name=f"s{seed}")
+    cfg = dl.parse_config(["--env", "CartPole-v1", "--steps", "50000", "--seed", str(seed), "--threads", "2",
+                           "--target_return", "450", "--quiet", "--no-plots", "--name", f"s{seed}"])
     dl.train(cfg)
     rows = read_metrics(os.path.join("runs", "dreamer_lite", f"s{seed}"))
     best = max(float(r["return_avg20"]) for r in rows if r["return_avg20"] not in ("", "nan"))
     wall = float(rows[-1]["wall"])
     print(f"\nseed {seed}: best mean return over 20 episodes {best:.1f} at {rows[-1]['env_step']} steps, "
           f"wall {wall / 60:.1f} min")
-    assert best >= 450 and wall <= 3600
+    assert best >= 450 and wall <= 1800
