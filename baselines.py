@@ -560,6 +560,8 @@ def plot_sweep(results, sweep_dir):
             ax = axes[row, 1]
             for m in methods:
                 runs = _group(results, world=world, method=m)
+                if not runs:  # a sweep aggregated part-way: no finished run of m in this world yet
+                    continue
                 if fig_name == "figure3":
                     steps = runs[0]["curve"][0]
                     ax.plot(steps, np.mean([r["curve"][1] for r in runs], 0), label=m)

@@ -265,6 +265,17 @@ def test_class_shares_and_total_variation_on_a_hand_made_seen():
     assert "| 0.200 |" in md
 
 
+def test_a_sweep_aggregated_part_way_still_writes_its_tables_and_figures(tmp_path):
+    """--no-run on a sweep stopped part-way: a method with no finished run in one world is left out of
+    that world's panels instead of failing the aggregation."""
+    res = [dict(fake(m, w, "chasing", 0, 0.5, 2.0), curve=([0, 1000], [1.0, 0.5]), seen=np.zeros(600, int))
+           for m, w in (("gamma", "mixture"), ("random", "mixture"), ("random", "noise"))]
+    md = bl.tables_markdown(res)
+    assert "| gamma |" in md
+    bl.plot_sweep(res, str(tmp_path))
+    assert all(os.path.getsize(tmp_path / f"figure{k}.png") > 0 for k in (3, 4))
+
+
 def test_tiny_sweep_writes_tables_and_skips_done_runs(tmp_path, capsys):
     argv = ["--methods", "random", "adversarial", "--worlds", "mixture", "--animates", "chasing", "--seeds", "2",
             "--steps", "300", "--eval-every", "100", "--workers", "2", "--out", str(tmp_path)]
