@@ -284,7 +284,7 @@ def test_critic_loss_equals_the_sum_of_its_two_cross_entropies():
         assert torch.allclose(fast, ref, rtol=1e-4, atol=1e-7)
 
 
-def test_onehot_embedding_equals_the_lookup():
+def test_ids_embedding_equals_the_lookup():
     """The ids encoder writes nn.Embedding's lookup as index_select: the same values, the same gradient."""
     torch.manual_seed(0)
     space = gym.spaces.Box(2, 6, (3, 2, 2), np.int32)  # ids 2..6
@@ -773,6 +773,20 @@ def test_bench_update_cost_all_starts_against_128():
     assert ms[128] < ms[0]
 
 
+def interleaved_update_ms(agents, round_batches, updates=30, warmup=3):
+    """Median ms per update of each agent ({name: Agent}), the agents taking turns update by update so that
+    a drift in the machine's speed hits all alike. round_batches() -> {name: replay batch} for one round."""
+    ms = {name: [] for name in agents}
+    for i in range(warmup + updates):
+        batches = round_batches()
+        for name, agent in agents.items():
+            t0 = time.perf_counter()
+            agent.update(batches[name])
+            if i >= warmup:
+                ms[name].append(1000 * (time.perf_counter() - t0))
+    return {name: float(np.median(v)) for name, v in ms.items()}
+
+
 @pytest.mark.bench
 @pytest.mark.skipif(not os.environ.get("DREAMER_BEFORE"), reason="set DREAMER_BEFORE=<an older dreamer_lite.py>")
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "VoxelMine-v0"])
@@ -794,15 +808,8 @@ def test_bench_update_cost_against_an_older_version(env_id):
                                  mod.Config(**{k: v for k, v in dataclasses.asdict(cfg).items()
                                                if k in {f.name for f in dataclasses.fields(mod.Config)}}),
                                  torch.device("cpu"))
-    ms = {name: [] for name in agents}
-    for i in range(33):
-        batch = dl.to_torch(replay.sample(cfg.batch_size, cfg.seq_len), env.single_observation_space, "cpu")
-        for name, agent in agents.items():
-            t0 = time.perf_counter()
-            agent.update(batch)
-            if i >= 3:
-                ms[name].append(1000 * (time.perf_counter() - t0))
-    med = {name: float(np.median(v)) for name, v in ms.items()}
+    sample = lambda: dl.to_torch(replay.sample(cfg.batch_size, cfg.seq_len), env.single_observation_space, "cpu")
+    med = interleaved_update_ms(agents, lambda: dict.fromkeys(agents, sample()))  # both on the same batch
     print(f"\n{env_id} defaults, 2 threads, ms per update: before {med['before']:.1f}, now {med['now']:.1f}, "
           f"{med['before'] / med['now']:.2f}x")
     torch.set_num_threads(1)
@@ -813,7 +820,8 @@ def test_bench_update_cost_against_an_older_version(env_id):
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "VoxelMine-v0"])
 def test_bench_update_overhead_floor(env_id):
     """How much of an update at the env's defaults is per-op overhead: the same update with one sequence
-    and one imagination start (the same ops and loops, ~1/128 of the arithmetic) against the defaults,
+    and one imagination start (the same ops and loops, ~1/16 of the world
+    model's arithmetic and 1/128 of the imagination's) against the defaults,
     interleaved update by update, 2 threads; medians."""
     torch.set_num_threads(2)
     cfg = dl.parse_config(["--env", env_id, "--task", "diamond"])
@@ -823,15 +831,8 @@ def test_bench_update_overhead_floor(env_id):
     agents = {name: dl.Agent(env.single_observation_space, env.single_action_space.n,
                              dataclasses.replace(cfg, imag_starts=starts), torch.device("cpu"))
               for name, (_, starts) in sizes.items()}
-    ms = {name: [] for name in agents}
-    for i in range(33):
-        for name, agent in agents.items():
-            batch = dl.to_torch(replay.sample(sizes[name][0], cfg.seq_len), env.single_observation_space, "cpu")
-            t0 = time.perf_counter()
-            agent.update(batch)
-            if i >= 3:
-                ms[name].append(1000 * (time.perf_counter() - t0))
-    med = {name: float(np.median(v)) for name, v in ms.items()}
+    sample = lambda b: dl.to_torch(replay.sample(b, cfg.seq_len), env.single_observation_space, "cpu")
+    med = interleaved_update_ms(agents, lambda: {name: sample(b) for name, (b, _) in sizes.items()})
     print(f"\n{env_id} defaults, 2 threads, ms per update: {med['defaults']:.1f}; with B = 1 and one imagination "
           f"start {med['floor']:.1f} ({100 * med['floor'] / med['defaults']:.0f}%)")
     torch.set_num_threads(1)
