@@ -446,14 +446,17 @@ def _group(results, **match):
 def table1(results):
     """Table 1: mean ratio of end performance (1 / final animate validation loss) over Random's, with
     its standard error, per world and method. Per run: mean over Random's seeds of L_random divided by
-    the run's L; mean and s.e. over all runs (behaviours x seeds) of the method in that world."""
+    the run's L; mean and s.e. over all runs (behaviours x seeds) of the method in that world. A behaviour
+    without a finished Random run (a sweep aggregated part-way) is left out, as in Table 2."""
     out = {}
     for world in dict.fromkeys(r["world"] for r in results):
         for method in dict.fromkeys(r["method"] for r in results):
             ratios = []
             for beh in dict.fromkeys(r["behavior"] for r in _group(results, world=world)):
-                base = np.mean([r["final_loss"] for r in _group(results, world=world, behavior=beh, method="random")])
-                ratios += [base / r["final_loss"] for r in _group(results, world=world, behavior=beh, method=method)]
+                base = [r["final_loss"] for r in _group(results, world=world, behavior=beh, method="random")]
+                if base:
+                    ratios += [np.mean(base) / r["final_loss"]
+                               for r in _group(results, world=world, behavior=beh, method=method)]
             if ratios:
                 se = np.std(ratios, ddof=1) / np.sqrt(len(ratios)) if len(ratios) > 1 else float("nan")
                 out[(world, method)] = (float(np.mean(ratios)), float(se))

@@ -270,8 +270,10 @@ def test_a_sweep_aggregated_part_way_still_writes_its_tables_and_figures(tmp_pat
     that world's panels instead of failing the aggregation."""
     res = [dict(fake(m, w, "chasing", 0, 0.5, 2.0), curve=([0, 1000], [1.0, 0.5]), seen=np.zeros(600, int))
            for m, w in (("gamma", "mixture"), ("random", "mixture"), ("random", "noise"))]
+    res.append(dict(fake("gamma", "mixture", "reaching", 0, 0.25, 2.0), curve=([0, 1000], [1.0, 0.5]),
+                    seen=np.zeros(600, int)))  # Random has not run reaching yet: Table 1 leaves it out
     md = bl.tables_markdown(res)
-    assert "| gamma |" in md
+    assert "| gamma | 1.00 (nan) [7.83] | - |" in md
     bl.plot_sweep(res, str(tmp_path))
     assert all(os.path.getsize(tmp_path / f"figure{k}.png") > 0 for k in (3, 4))
 
