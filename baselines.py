@@ -324,7 +324,7 @@ def parse_sets(pairs, config_cls=Config):
 def _run_quietly(cfg):
     if not _done(cfg):  # another sweep on the same folder may have finished it meanwhile
         torch.set_num_threads(cfg.threads)
-        run_one(cfg)
+        run_one(dataclasses.replace(cfg, resume=True))  # a run killed part-way goes on from its last checkpoint
     return run_dir(cfg)
 
 
@@ -725,7 +725,8 @@ def ladder_main(argv):
 def compare_parser():
     p = argparse.ArgumentParser(prog="python baselines.py compare", description="The AWML comparison sweep: runs, "
                                 "Tables 1-2 and Figure 5a's shares (tables.md), Figures 3-4 and 5a (figure3.png, "
-                                "figure4.png, figure5a.png) in --out.")
+                                "figure4.png, figure5a.png) in --out. Rerun the same command to go on: finished "
+                                "runs are kept, a run killed part-way continues from its last checkpoint.")
     preset = p.add_mutually_exclusive_group()
     preset.add_argument("--preset", choices=tuple(SWEEP_PRESETS), help="; ".join(
         f"{k}: " + json.dumps(v) for k, v in SWEEP_PRESETS.items()))

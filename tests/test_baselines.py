@@ -1,5 +1,6 @@
 """Curiosity baselines on hand-made cases, the sweep (presets, runs, skipping, files), Tables 1-2 and Figure 5a
 aggregation; benchmarks (-m bench) for γ-Progress against random gaze and for its speed."""
+import csv
 import dataclasses
 import json
 import importlib.util
@@ -378,6 +379,41 @@ def test_sweep_runs_seed_by_seed(tmp_path, monkeypatch):
     configs = bl.sweep_configs(str(tmp_path), ("gamma", "random"), ("mixture",), ("chasing",), ("det",), 2, 10)
     bl.run_sweep(configs, workers=2)
     assert order == [(0, "gamma"), (0, "random"), (1, "gamma"), (1, "random")]
+
+
+@pytest.mark.parametrize("method", ["delta", "rnd", "disagreement"])  # signals with state (gamma: test_gamma_progress)
+def test_a_sweep_run_killed_part_way_goes_on_from_its_checkpoint_exactly(method, tmp_path, monkeypatch):
+    full, cut = (small(tmp_path / name, method=method, steps=200, prefill=60, eval_every=100, threads=1)
+                 for name in ("a", "b"))
+    bl._run_quietly(full)
+    make_signal, rounds = bl.make_signal, [0]
+
+    def counted(kill_at):  # make_signal whose reward counts the update rounds (one every 4th step from step 60)
+        def make(wm, cfg):
+            sig = make_signal(wm, cfg)
+            reward = sig.reward
+
+            def r(x, a):
+                rounds[0] += 1
+                if rounds[0] == kill_at:
+                    raise KeyboardInterrupt
+                return reward(x, a)
+            sig.reward = r
+            return sig
+        return make
+
+    monkeypatch.setattr(bl, "make_signal", counted(kill_at=30))  # killed at step ~180
+    with pytest.raises(KeyboardInterrupt):
+        bl._run_quietly(cut)
+    assert not bl._done(cut)
+    rounds[0] = 0
+    monkeypatch.setattr(bl, "make_signal", counted(kill_at=None))
+    bl._run_quietly(cut)  # the sweep's rerun
+    assert rounds[0] == 25  # from the checkpoint at step 100, not from scratch (36)
+    a, b = (json.load(open(os.path.join(bl.run_dir(c), "summary.json"))) for c in (full, cut))
+    assert a == {**b, "steps_per_s": a["steps_per_s"], "steps_per_cpu_s": a["steps_per_cpu_s"]}
+    rows = [list(csv.DictReader(open(os.path.join(bl.run_dir(c), "metrics.csv")))) for c in (full, cut)]
+    assert [r["val_chasing"] for r in rows[0]] == [r["val_chasing"] for r in rows[1]]
 
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is optional (pip install ray; CI installs it)")
