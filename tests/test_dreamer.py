@@ -820,9 +820,8 @@ def test_bench_update_cost_against_an_older_version(env_id):
 @pytest.mark.parametrize("env_id", ["CartPole-v1", "VoxelMine-v0"])
 def test_bench_update_overhead_floor(env_id):
     """How much of an update at the env's defaults is per-op overhead: the same update with one sequence
-    and one imagination start (the same ops and loops, ~1/16 of the world
-    model's arithmetic and 1/128 of the imagination's) against the defaults,
-    interleaved update by update, 2 threads; medians."""
+    and one imagination start (the same ops and loops, ~1/16 of the world model's arithmetic and 1/128 of
+    the imagination's) against the defaults, interleaved update by update, 2 threads; medians."""
     torch.set_num_threads(2)
     cfg = dl.parse_config(["--env", env_id, "--task", "diamond"])
     env = dl.make_vector_env(cfg)
