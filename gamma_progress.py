@@ -69,6 +69,7 @@ class Config:
     q_hidden: int = arg(512, "controller MLP width (Section 5: 2 layers of 512)")
     q_lr: float = arg(1e-4, "DQN Adam step size η_Q")
     q_discount: float = arg(0.9, "DQN discount of the curiosity reward")
+    q_nstep: int = arg(1, "DQN n-step return (1: the one-step DQN of Algorithm 1; not in the paper)")
     target_every: int = arg(250, "DQN updates between target-network syncs")
     eps_start: float = arg(1.0, "ε-greedy: initial ε")
     eps_end: float = arg(0.05, "ε-greedy: final ε")
@@ -122,7 +123,7 @@ def check(cfg):
     """Impossible configs, as one message (None if fine)."""
     problems = [f"--{k.replace('_', '-')} must be >= {lo}" for k, lo in
                 (("steps", 1), ("tau_in", 1), ("tau_out", 1), ("hidden", 1), ("batch", 1), ("update_every", 1),
-                 ("updates", 1), ("q_hidden", 1), ("target_every", 1), ("eval_every", 1), ("val_episodes", 1),
+                 ("updates", 1), ("q_hidden", 1), ("q_nstep", 1), ("target_every", 1), ("eval_every", 1), ("val_episodes", 1),
                  ("threads", 1), ("buffer", 0), ("prefill", 0)) if getattr(cfg, k) < lo]
     problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "gamma_fast", "group_rate", "eps_start", "eps_end", "eps_decay", "q_discount", "eps_per_step")
                  if not 0.0 <= getattr(cfg, k) <= 1.0]
@@ -399,11 +400,18 @@ class QNetwork(nn.Module):
         return self.net(s)
 
 
+def n_step_target(r, v_next, discount):
+    """y = Σ_{i<n} d^i r_i + d^n v_next, the n-step return (Sutton 1988; n = 1: DQN's r + d max Q').
+    r (B, n), v_next (B,) -> (B,)."""
+    n = r.shape[1]
+    return (r * discount ** torch.arange(n, device=r.device)).sum(1) + discount ** n * v_next
+
+
 def dqn_update(q, q_target, opt, s, a, r, s_next, discount):
     """One DQN step (Mnih et al. 2015) with Huber loss; the task is continual, so no terminal flags.
-    s, s_next (B, 2D); a (B,) int64; r (B,). Returns the loss."""
+    s, s_next (B, 2D) with s_next n steps after s; a (B,) int64; r (B, n). Returns the loss."""
     with torch.no_grad():
-        y = r + discount * q_target(s_next).max(1).values
+        y = n_step_target(r, q_target(s_next).max(1).values, discount)
     loss = F.smooth_l1_loss(q(s).gather(1, a[:, None]).squeeze(1), y)
     opt.zero_grad(set_to_none=True)
     loss.backward()
@@ -470,12 +478,13 @@ class Replay:
         t = ends[:, None] + np.arange(1 - self.window, 1)
         return self.obs[t], self.act[t[:, :-1]]
 
-    def transitions(self, ends):
-        """DQN transitions j = end - 1: s = x_{j-1:j+1}, a_j, r_j, s' = x_{j:j+2} (flattened pairs)."""
+    def transitions(self, ends, n=1):
+        """n-step DQN transitions j = end - 1: s = x_{j-1:j+1}, a_j, r (B, n) = r_j..r_{j+n-1},
+        s' = x_{j+n-1:j+n+1} (flattened pairs; ends + n - 1 <= self.n)."""
         j = ends - 1
         s = np.concatenate([self.obs[j - 1], self.obs[j]], 1)
-        s_next = np.concatenate([self.obs[j], self.obs[j + 1]], 1)
-        return s, self.act[j], self.rew[j], s_next
+        s_next = np.concatenate([self.obs[j + n - 1], self.obs[j + n]], 1)
+        return s, self.act[j], self.rew[j[:, None] + np.arange(n)], s_next
 
 
 # -- Algorithm 1 --------------------------------------------------------------------------------------
@@ -564,7 +573,7 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 action = int(q(tensor(s)[None]).argmax())
         obs, _, _, _, info = env.step(action)
         buf.add(obs, action, info["visible_quadrant"])
-        if buf.n >= max(cfg.prefill, W + 1) and buf.n % cfg.update_every == 0:
+        if buf.n >= max(cfg.prefill, W + cfg.q_nstep) and buf.n % cfg.update_every == 0:
             # c = L(θ_new) - L(θ_old) for the windows collected since the last round. The models only
             # change in update rounds, so computing them here in one batch equals computing them per step.
             ends = np.arange(rewarded + 1, buf.n + 1)
@@ -573,7 +582,7 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
             rewarded = buf.n
             lo = max(W, buf.n - cfg.buffer + 1) if cfg.buffer else W
             for _ in range(cfg.updates):  # for j = 1..M
-                b = rng.integers(lo, buf.n + 1, cfg.batch)  # sample batch b_j ~ B (window ends)
+                b = rng.integers(lo, buf.n + 2 - cfg.q_nstep, cfg.batch)  # sample batch b_j ~ B (window ends)
                 x, a = map(tensor, buf.windows(b))
                 per_sample = wm.loss(x, a)  # (K, B)
                 loss = per_sample.sum(0).mean()
@@ -588,9 +597,10 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 wm_opt.step()  # θ_new <- θ_new - η_ω ∇L(θ_new, b_j)
                 signal.update(x, a, per_sample.detach())  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new
                 if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
-                    s_j, a_j, r_j, s_next_j = map(tensor, buf.transitions(b))  # r_j: rewards of the windows x
+                    s_j, a_j, r_j, s_next_j = map(tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n): x's rewards on
                     if cfg.q_reward == "current" and getattr(signal, "group_rate", 0):
-                        r_j = reward_scale.divide(signal.credit(x))
+                        r_j = reward_scale.divide(torch.stack([signal.credit(tensor(buf.windows(b + i)[0]))
+                                                               for i in range(cfg.q_nstep)], 1))
                     q_loss = dqn_update(q, q_target, q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)
                     n_q_updates += 1
                     if n_q_updates % cfg.target_every == 0:

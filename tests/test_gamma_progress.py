@@ -259,6 +259,26 @@ def read_csv(path):
         return list(csv.DictReader(f))
 
 
+def test_n_step_target_on_a_hand_made_case():
+    r = torch.tensor([[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]])
+    y = gp.n_step_target(r, torch.tensor([10.0, 8.0]), 0.5)
+    assert torch.allclose(y, torch.tensor([1 + 0.5 * 2 + 0.25 * 3 + 0.125 * 10, 0.125 * 8]))
+    one = gp.n_step_target(r[:, :1], torch.tensor([10.0, 8.0]), 0.9)  # n = 1: DQN's r + d max Q'
+    assert torch.equal(one, r[:, 0] + 0.9 * torch.tensor([10.0, 8.0]))
+
+
+def test_replay_n_step_transitions_take_n_rewards_and_the_state_n_steps_on():
+    buf = gp.Replay(10, 3, 4)
+    for j in range(10):
+        buf.add(np.full(3, j + 1, np.float32), j % 9, -1)  # obs[j] = j (obs[0] = 0)
+    buf.rew[:] = np.arange(10) * 10
+    s, a, r, s_next = buf.transitions(np.array([4, 6]), n=3)  # j = end - 1 = 3, 5
+    assert s[:, ::3].tolist() == [[2, 3], [4, 5]] and a.tolist() == [3, 5]
+    assert r.tolist() == [[30, 40, 50], [50, 60, 70]]
+    assert s_next[:, ::3].tolist() == [[5, 6], [7, 8]]  # x_{j+n-1:j+n+1}
+    assert buf.transitions(np.array([4]))[2].shape == (1, 1)
+
+
 @pytest.mark.parametrize("q_reward", ["current", "stored"])
 def test_dqn_replays_rewards_under_the_current_rho_or_as_stored(tmp_path, monkeypatch, q_reward):
     seen = []
@@ -279,7 +299,7 @@ def test_dqn_replays_rewards_under_the_current_rho_or_as_stored(tmp_path, monkey
     dqn = [i for i, (kind, _) in enumerate(seen) if kind == "dqn"]
     assert len(dqn) > 10
     for i in dqn:  # in "current" mode the DQN's reward is the credit computed just before it, on b_j
-        replayed = seen[i - 1][0] == "credit" and torch.equal(seen[i - 1][1], seen[i][1])
+        replayed = seen[i - 1][0] == "credit" and torch.equal(seen[i - 1][1], seen[i][1][:, 0])
         assert replayed == (q_reward == "current")
 
 
