@@ -550,7 +550,7 @@ def plot_sweep(results, sweep_dir):
     width = 0.8 / len(methods)
     for fig_name, bar_key, bar_label in (("figure3", "final_loss", "end performance (1 / final val loss)"),
                                           ("figure4", "ratio", "total animate attention (animate / noise steps)")):
-        fig, axes = plt.subplots(len(worlds), 2, figsize=(11, 3.2 * len(worlds)), squeeze=False)
+        fig, axes = plt.subplots(len(worlds), 2, figsize=(11, 3.6 * len(worlds)), squeeze=False)
         for row, world in enumerate(worlds):
             ax = axes[row, 0]
             for i, m in enumerate(methods):
@@ -558,7 +558,7 @@ def plot_sweep(results, sweep_dir):
                          for r in _group(results, world=world, behavior=b, method=m)] for b in behs]
                 ax.bar(np.arange(len(behs)) + i * width, [np.mean(v) if v else 0 for v in vals], width,
                        yerr=[np.std(v) / np.sqrt(len(v)) if len(v) > 1 else 0 for v in vals], label=m)
-            ax.set_xticks(np.arange(len(behs)) + 0.4 - width / 2, behs)
+            ax.set_xticks(np.arange(len(behs)) + 0.4 - width / 2, behs, rotation=30, ha="right", fontsize=8)
             ax.set(ylabel=bar_label, title=f"{world} world")
             ax = axes[row, 1]
             for m in methods:
