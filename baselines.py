@@ -466,7 +466,7 @@ def table1(results):
 def table2(results):
     """Table 2: per method, the fraction of behaviours with attentional indifference (Mixture world: the
     mean animate/inanimate attention ratio within 2 std of Random's) and with white-noise fixation (Noise
-    world: more than 2 std below Random's); std over Random's seeds (Section 6)."""
+    world: more than 2 std below Random's); sample std over Random's seeds (Section 6)."""
     out = {}
     for method in dict.fromkeys(r["method"] for r in results):
         fails = {}
@@ -477,7 +477,8 @@ def table2(results):
                 mine = [r["inanimate_ratio"] for r in _group(results, world=world, behavior=beh, method=method)]
                 if not base or not mine:
                     continue
-                mu, sd, m = np.mean(base), np.std(base), np.mean(mine)
+                # paper silent on the estimator: the sample std (ddof=1), as Random has 3 seeds here (paper: 10)
+                mu, sd, m = np.mean(base), np.std(base, ddof=1) if len(base) > 1 else 0.0, np.mean(mine)
                 hits += (abs(m - mu) <= 2 * sd) if kind == "indifference" else (m < mu - 2 * sd)
                 n += 1
             fails[kind] = (int(hits), n)

@@ -190,8 +190,8 @@ def test_tables_on_synthetic_results():
     assert t1[("mixture", "random")][0] == pytest.approx((2.0 + 2 / 3) / 2)
     assert t1[("noise", "gamma")] == pytest.approx((0.5, 0.0))
     t2 = bl.table2(res)
-    # Random's ratio 1.1 +- 0.1 (std): gamma's mean 2.05 is outside 2 std (not indifferent);
-    # in the Noise world gamma's 0.55 is below 1.1 - 0.2 (fixation)
+    # Random's ratio 1.1 +- 0.141 (sample std): gamma's mean 2.05 is outside 2 std (not indifferent);
+    # in the Noise world gamma's 0.55 is below 1.1 - 0.283 (fixation)
     assert t2["gamma"] == {"indifference": (0, 1), "fixation": (1, 1)}
     assert t2["random"] == {"indifference": (1, 1), "fixation": (0, 1)}
     md = bl.tables_markdown(res)
@@ -206,23 +206,26 @@ def test_animate_inanimate_ratio_divides_by_the_mean_inanimate_quadrant():
 
 
 def test_table2_rules_read_the_animate_inanimate_ratio_within_and_beyond_2_std():
-    """Random's animate/inanimate ratio is 1.1 ± 0.1 (std) in every cell; the animate/noise ratio (Figure 4)
-    says the opposite of it in each cell, so a rule reading that one gets other counts."""
+    """Random's animate/inanimate ratio is 1.1 ± 0.1 (sample std of 1.0, 1.1, 1.2) in every cell; the
+    animate/noise ratio (Figure 4) says the opposite of it in each cell, so a rule reading that one gets other
+    counts, and mimicry's 1.28 is beyond 2 population std (0.082) but within 2 sample std."""
     res = []
     for world in ("mixture", "noise"):
-        for beh in ("chasing", "reaching", "peekaboo"):
-            res += [fake("random", world, beh, s, 1.0, r) for s, r in enumerate((1.0, 1.2))]
+        for beh in ("chasing", "reaching", "peekaboo", "mimicry"):
+            res += [fake("random", world, beh, s, 1.0, r) for s, r in enumerate((1.0, 1.1, 1.2))]
     cells = {("mixture", "chasing"): ((1.2, 1.3), 5.0),  # mean 1.25: within 1.1 ± 0.2 -> indifferent
              ("mixture", "reaching"): ((1.15, 1.25), 6.0),  # 1.20: within -> indifferent
              ("mixture", "peekaboo"): ((1.3, 1.4), 1.1),  # 1.35: beyond -> not indifferent
+             ("mixture", "mimicry"): ((1.27, 1.29), 6.0),  # 1.28: within 2 sample std -> indifferent
              ("noise", "chasing"): ((0.8, 0.9), 1.1),  # 0.85 < 1.1 - 0.2 -> fixation
              ("noise", "reaching"): ((0.9, 1.0), 0.5),  # 0.95: not 2 std below -> no fixation
-             ("noise", "peekaboo"): ((0.7, 0.9), 1.0)}  # 0.80 -> fixation
+             ("noise", "peekaboo"): ((0.7, 0.9), 1.0),  # 0.80 -> fixation
+             ("noise", "mimicry"): ((0.91, 0.93), 0.5)}  # 0.92: not below 0.9 -> no fixation
     for (world, beh), (inanimate, ratio) in cells.items():
         res += [fake("gamma", world, beh, s, 1.0, ratio, v) for s, v in enumerate(inanimate)]
     t2 = bl.table2(res)
-    assert t2["gamma"] == {"indifference": (2, 3), "fixation": (2, 3)}
-    assert t2["random"] == {"indifference": (3, 3), "fixation": (0, 3)}
+    assert t2["gamma"] == {"indifference": (3, 4), "fixation": (2, 4)}
+    assert t2["random"] == {"indifference": (4, 4), "fixation": (0, 4)}
 
 
 def test_full_preset_is_8_behaviours_of_both_worlds_and_flags_override_it(tmp_path):
