@@ -1,14 +1,13 @@
 """Relational World Model (RWM): *Embodied Graph: a Relational World Model*, all of it in this file.
-Read with the paper: Section 2 (the embodied graph), 3.1.1 (the
-dynamic embodied graph constructor, Eq. 6-10), 3.1.2 (the graph-guided macro-action generator,
-Eq. 11), 3.1 (the high-level world model, Eq. 2-5) and 3.2 (the low-level behaviour model).
+Read with the paper, in its order: Section 2 (the embodied graph), 3.1.1 (the dynamic embodied graph
+constructor, Eq. 6-10), 3.1.2 (the graph-guided macro-action generator, Eq. 11), 3.1 (the high-level
+world model, Eq. 2-5) and 3.2 (the low-level behaviour model).
 
-Part 1 (graph, macro-actions) is numpy only and does not touch the environment: the block-id ->
-semantic class table comes in as an argument (VoxelMine's is envs.SEMANTIC), so it copies out alone. Part 2 is the agent on
-VoxelMine: the low level (3.2: the scripted PathExecutor, or LearnedLowLevel, a dreamer_lite agent told
-the macro), the high-level choosers and the RWMAgent loop, the
-high-level world model and actor-critic on dreamer_lite's RSSM and losses, training, evaluation
-(Table 1: SR / SL / SVR) and the CLI.
+The file follows that order: config; the graph and macro-actions (numpy only, no environment: the
+block-id -> semantic class table comes in as an argument, VoxelMine's is envs.SEMANTIC, so this part
+copies out alone); the high-level world model and actor on dreamer_lite's RSSM and losses; the low
+levels (the paper's learned one, then our scripted PathExecutor, an upper bound); the RWMAgent on
+VoxelMine; training; evaluation (Table 1: SR / SL / SVR); reporting (table, figures, probe); main.
 
 Coordinates: Y up. The ROI grid map is a cube of S x S x S cells indexed [x, y, z] with the agent's
 feet cell at its centre (c, c, c), c = S // 2; the agent is two cells tall (feet, head), as Eq. 6
@@ -142,6 +141,7 @@ MACRO_ATTRS = NODE_FEATURES + ("below", "level", "above", "v", "risk", "score")
 H4 = ((1, 0), (-1, 0), (0, 1), (0, -1))            # horizontal (dx, dz) moves
 
 
+# == embodied graph and macro-actions (Sections 2, 3.1.1-3.1.2, Eq. 6-11): numpy only ============
 # -- grid operators (numpy slicing, no loops over cells) -------------------------------------------
 @functools.lru_cache(maxsize=4096)
 def _slices(shape, d):
@@ -642,7 +642,256 @@ def macro_of(macros, slot):
                  int(macros.band[slot]))
 
 
-# -- low-level behaviour model (3.2) ---------------------------------------------------------------
+# == high-level world model (Section 3.1, Eq. 2-5) and its actor (3.1.2) ========================
+# -- graph metrics: the L_graph targets of Eq. 3 ------------------------------------------------------
+GRAPH_METRICS = ("frontier_below", "frontier_level", "frontier_above", "digband_below", "digband_level",
+                 "digband_above", "valid_frac", "score_mean", "score_max", "lava_known",
+                 "lava_near", "reachable", "depth", "health")
+
+
+def graph_metrics(graph, macros, n_lava, n_reach, depth, health):
+    """Eq. 3 L_graph targets (paper: "several metrics to describe the graph"; ours below).
+
+    graph: EmbodiedGraph; macros: MacroActions; n_lava: known lava cells in the ROI; n_reach: |S_t|;
+    depth: agent feet y / world height; health: in [0, 1]. Returns (14,) float32, columns
+    GRAPH_METRICS: log1p node counts per type x band, fraction of valid slots, mean and max s_n of
+    the valid slots, log1p known lava, exp(-nearest node's lava distance / 3), log1p |S_t|, depth,
+    health."""
+    counts = np.zeros((2, 3))
+    ok = graph.node_mask & (graph.node_type > AGENT)
+    np.add.at(counts, (graph.node_type[ok] - 1, graph.band[ok]), 1)
+    s = macros.score[macros.valid]
+    lava_near = np.exp(-np.min(graph.lava_dist[ok], initial=np.inf) / 3.0)
+    return np.concatenate([np.log1p(counts).ravel(), [macros.valid.mean(),
+                           s.mean() if len(s) else 0.0, s.max() if len(s) else 0.0, np.log1p(n_lava),
+                           lava_near, np.log1p(n_reach), depth, health]]).astype(np.float32)
+
+
+# -- graph encoder, heads, actor -------------------------------------------------------------------
+GRAPH_KEYS = ("node_feat", "node_mask", "edge_index", "edge_feat", "edge_mask")
+A_DIM = len(MACRO_ATTRS)  # a high-level action is fed to the RSSM as its candidate's attributes
+
+
+def graph_obs(graph, macros, valid, metrics):
+    """One high-level observation x_t as numpy arrays: the graph tensors (GRAPH_KEYS), the
+    candidates (attrs (M, 15), valid (M,)) and the L_graph targets (metrics (14,))."""
+    return {**{k: getattr(graph, k) for k in GRAPH_KEYS}, "attrs": macros.attrs, "valid": valid,
+            "metrics": metrics}
+
+
+class GraphEncoder(nn.Module):
+    """Message passing over the embodied graph (Section 2), then masked mean/max pooling: the
+    observation embedding of the RSSM posterior q(z_t | h_t, x_t) (Eq. 4-5).
+
+    forward(obs): obs dict with node_feat (..., N, 9), node_mask (..., N), edge_index (..., E, 2)
+    (src, dst), edge_feat (..., E, 3), edge_mask (..., E) -> (..., embed_dim). Each round: messages
+    m_e = MLP([h_src, h_dst, e]) on unmasked edges, summed into dst, h <- h + MLP([h, sum]).
+    Invariant to node order and padding; masked nodes and edges have no influence."""
+
+    def __init__(self, units=32, rounds=2, embed_dim=64):
+        super().__init__()
+        self.embed_dim = embed_dim
+        self.node_in = dreamer_lite.mlp(len(NODE_FEATURES), units, units, 1)
+        e_in = 2 * units + len(EDGE_FEATURES)
+        self.msg = nn.ModuleList(dreamer_lite.mlp(e_in, units, units, 1) for _ in range(rounds))
+        self.upd = nn.ModuleList(dreamer_lite.mlp(2 * units, units, units, 1) for _ in range(rounds))
+        self.out = dreamer_lite.mlp(2 * units, embed_dim, units, 1)
+
+    def forward(self, obs):
+        nf = obs["node_feat"]
+        lead, (N, _), E = nf.shape[:-2], nf.shape[-2:], obs["edge_index"].shape[-2]
+        m = obs["node_mask"].reshape(-1, N, 1).float()                     # (B, N, 1)
+        em = obs["edge_mask"].reshape(-1, E, 1).float()                    # (B, E, 1)
+        ei = obs["edge_index"].reshape(-1, E, 2).long()                    # (B, E, 2)
+        ef = dreamer_lite.symlog(obs["edge_feat"].reshape(-1, E, len(EDGE_FEATURES)).float())
+        h = self.node_in(dreamer_lite.symlog(nf.reshape(-1, N, nf.shape[-1]).float())) * m  # (B, N, U)
+        U = h.shape[-1]
+        src, dst = ei[..., :1].expand(-1, -1, U), ei[..., 1:].expand(-1, -1, U)  # (B, E, U)
+        for msg, upd in zip(self.msg, self.upd):
+            e = msg(torch.cat([h.gather(1, src), h.gather(1, dst), ef], -1)) * em  # (B, E, U)
+            agg = torch.zeros_like(h).scatter_add(1, dst, e)                       # (B, N, U)
+            h = (h + upd(torch.cat([h, agg], -1))) * m
+        mean = h.sum(1) / m.sum(1).clamp(min=1.0)                                  # (B, U)
+        mx = h.masked_fill(m == 0, -1e4).max(1).values                             # (B, U)
+        return self.out(torch.cat([mean, mx], -1)).reshape(*lead, self.embed_dim)
+
+
+class GraphHeads(nn.Module):
+    """Decoder of the high-level world model: L_graph of Eq. 3 and the action-space proposer (3.1.2).
+
+    L_graph: squared error of the graph metrics (GRAPH_METRICS, see graph_metrics) predicted from
+    the feature (paper: "we design several metrics to describe the graph and reconstruct these").
+    Proposer: from the feature, M candidate attribute vectors (symlog space) and validity logits,
+    so that imagination has candidates; trained on the generated ones (paper silent on its loss:
+    masked squared error on attributes + validity cross-entropy, added to L_pred)."""
+
+    def __init__(self, feat_dim, M, units=64, layers=2):
+        super().__init__()
+        self.M = M
+        self.metrics = dreamer_lite.mlp(feat_dim, len(GRAPH_METRICS), units, layers)
+        self.proposer = dreamer_lite.mlp(feat_dim, M * (A_DIM + 1), units, layers)
+
+    def propose(self, feat):
+        """(..., F) -> (attrs (..., M, 15) in symlog space, validity logits (..., M))."""
+        out = self.proposer(feat).reshape(*feat.shape[:-1], self.M, A_DIM + 1)
+        return out[..., :A_DIM], out[..., A_DIM]
+
+    def loss(self, feat, obs):
+        """(B, T, F) features, obs with metrics (B, T, 14), attrs (B, T, M, 15), valid (B, T, M)
+        -> (B, T) L_graph + L_prop. The two parts of the last call stay in self.parts."""
+        l_graph = ((self.metrics(feat) - obs["metrics"]) ** 2).sum(-1)
+        attrs, vlogit = self.propose(feat)
+        valid = obs["valid"].float()
+        err = ((attrs - dreamer_lite.symlog(obs["attrs"])) ** 2).sum(-1)      # (B, T, M)
+        l_attr = (err * valid).sum(-1) / valid.sum(-1).clamp(min=1)
+        l_valid = F.binary_cross_entropy_with_logits(vlogit, valid, reduction="none").sum(-1)
+        self.parts = {"graph": l_graph.mean().item(), "prop": (l_attr + l_valid).mean().item()}
+        return l_graph + l_attr + l_valid
+
+
+class SlotActor(nn.Module):
+    """High-level actor π(slot | s_t, candidates): scores each candidate's attributes against the
+    latent feature, logit_i = <f(feat), g(symlog(attrs_i))> (two small MLPs, a dot product: cheap
+    for M candidates), and takes a masked softmax over the valid slots (3.1.2: "the nominated nodes
+    and their geometrical attributes serve as the action space"), with unimix among the valid
+    slots (DreamerV3's 1%)."""
+
+    def __init__(self, feat_dim, units=32, unimix=0.01):
+        super().__init__()
+        self.f = dreamer_lite.mlp(feat_dim, units, units, 1)
+        self.g = dreamer_lite.mlp(A_DIM, units, units, 1)
+        self.unimix = unimix
+
+    def probs(self, feat, attrs, valid, symlog_attrs=False):
+        """feat (..., F), attrs (..., M, 15) (raw, or symlog if symlog_attrs), valid (..., M) bool
+        -> (..., M) probabilities, exactly 0 on invalid slots."""
+        a = attrs if symlog_attrs else dreamer_lite.symlog(attrs)
+        logits = (self.g(a) @ self.f(feat).unsqueeze(-1))[..., 0]                  # (..., M)
+        logits = logits.masked_fill(~valid, -torch.inf)
+        n = valid.sum(-1, keepdim=True).clamp(min=1)
+        p = (1 - self.unimix) * logits.softmax(-1) + self.unimix * valid.float() / n
+        return torch.where(valid, p, torch.zeros_like(p))
+
+    def logp_entropy(self, feat, attrs, valid, slot, symlog_attrs=False):
+        """(..., F), (..., M, 15), (..., M), slot (...) long -> (log π(slot), H[π]), each (...)."""
+        p = self.probs(feat, attrs, valid, symlog_attrs)
+        logp = torch.log(p.clamp(min=1e-12))
+        return logp.gather(-1, slot.unsqueeze(-1))[..., 0], -(p * logp).sum(-1)
+
+
+class HighLevel(nn.Module):
+    """The learned high level: world model (GraphEncoder -> RSSM -> GraphHeads, reward, continue;
+    dreamer_lite.WorldModel gives Eq. 2-5), SlotActor, Critic and its slow copy, ReturnNorm."""
+
+    def __init__(self, cfg, M):
+        super().__init__()
+        enc = GraphEncoder(cfg.gnn_units, cfg.gnn_rounds, cfg.embed)
+        rssm = dreamer_lite.RSSM(enc.embed_dim, A_DIM, cfg.deter, cfg.groups, cfg.classes, cfg.units)
+        heads = GraphHeads(rssm.feat_dim, M, cfg.units, cfg.layers)
+        self.wm = dreamer_lite.WorldModel(enc, heads, rssm, cfg.units, cfg.layers)
+        self.actor = SlotActor(rssm.feat_dim, cfg.gnn_units)
+        self.critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers)
+        self.slow_critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers).requires_grad_(False)
+        self.slow_critic.load_state_dict(self.critic.state_dict())
+        self.retnorm = dreamer_lite.ReturnNorm()
+
+
+def sample_slot(p, greedy=False):
+    """(N, M) probabilities -> (N,) long slots (torch's generator, so seeded runs repeat)."""
+    return p.argmax(-1) if greedy else torch.multinomial(p, 1)[:, 0]
+
+
+class LearnedChooser:
+    """High-level policy at acting time: posterior step of the RSSM on G^t, then a slot ~ π.
+    hl: HighLevel; greedy: take the most probable slot instead of sampling."""
+
+    def __init__(self, hl, greedy=False):
+        self.hl, self.greedy = hl, greedy
+
+    def reset(self):
+        self.state = self.hl.wm.rssm.initial(1)
+        self.prev = torch.zeros(1, A_DIM)  # a_{t-1}: symlog attrs of the last chosen candidate
+        self.first = torch.ones(1)
+
+    def choose(self, macros, valid, graph, metrics):
+        x = {k: torch.as_tensor(v)[None] for k, v in graph_obs(graph, macros, valid, metrics).items()}
+        wm = self.hl.wm
+        with torch.no_grad():
+            self.state = wm.rssm.obs_step(self.state, self.prev, wm.encoder(x), self.first)
+            p = self.hl.actor.probs(wm.rssm.feat(self.state), x["attrs"], x["valid"])  # (1, M)
+        slot = int(sample_slot(p, self.greedy)[0])
+        self.prev, self.first = dreamer_lite.symlog(x["attrs"][:, slot]), torch.zeros(1)
+        return slot
+
+
+# -- its update: world model (Eq. 2-5), then actor-critic in imagination ----------------------------
+def hl_row(x, prev_action, reward, is_first, is_terminal):
+    """One replay row (dreamer_lite.Replay layout, one env): obs_t, a_{t-1}, r_t (the env reward
+    summed over macro t-1), is_first, is_terminal. Stored compactly (float16 / int16)."""
+    small = {"node_feat": np.float16, "edge_feat": np.float16, "attrs": np.float16, "edge_index": np.int16}
+    row = {f"obs/{k}": np.asarray(v, small.get(k))[None] for k, v in x.items()}
+    row.update(action=np.asarray(prev_action, np.float32)[None], reward=np.float32([reward]),
+               is_first=np.float32([is_first]), is_terminal=np.float32([is_terminal]))
+    return row
+
+
+def to_batch(rows):
+    """Replay sample {name: (B, T, ...)} -> tensors as WorldModel.loss reads them."""
+    obs = {}
+    for k, v in rows.items():
+        if k.startswith("obs/"):
+            t = torch.as_tensor(v)
+            obs[k[4:]] = t.long() if k == "obs/edge_index" else t if t.dtype == torch.bool else t.float()
+    out = {k: torch.as_tensor(v).float() for k, v in rows.items() if not k.startswith("obs/")}
+    return {"obs": obs, **out}
+
+
+def make_optimisers(hl, cfg):
+    return {"wm": torch.optim.Adam(hl.wm.parameters(), cfg.wm_lr, eps=1e-8),
+            "actor": torch.optim.Adam(hl.actor.parameters(), cfg.ac_lr, eps=1e-5),
+            "critic": torch.optim.Adam(hl.critic.parameters(), cfg.ac_lr, eps=1e-5)}
+
+
+def _step(opt, loss, params, clip):
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"loss is {loss.item()}")
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(params, clip)
+    opt.step()
+
+
+def update(hl, opts, batch, cfg):
+    """One world-model step on Eq. 2 (L_pred = L_graph + L_prop + L_rew + L_con, Eq. 3; L_dyn, L_rep
+    with free bits, Eq. 4-5; betas 1, 0.5, 0.1 as DreamerV3), then one actor and critic step on
+    imagined macro-action sequences from every posterior state. -> {name: float}."""
+    loss, stats, states = hl.wm.loss(batch, cfg.free_nats, (1.0, 0.5, 0.1))  # Eq. 2
+    _step(opts["wm"], loss, hl.wm.parameters(), 1000.0)
+    stats.update(hl.wm.decoder.parts)
+    keep = torch.randperm(cfg.batch_size * cfg.seq_len)[:cfg.imag_starts]  # paper silent: a subset of starts
+    start = {k: v.reshape(-1, v.shape[-1])[keep] for k, v in states.items()}  # (N, ...)
+    picks = []
+
+    def policy(feat):  # (N, F) -> (N, 15): imagined candidates (proposer), slot ~ π, its attrs
+        attrs, vlogit = hl.wm.decoder.propose(feat)                      # (N, M, 15), (N, M)
+        valid = (vlogit > 0) | (vlogit == vlogit.max(-1, keepdim=True).values)  # at least one slot
+        slot = sample_slot(hl.actor.probs(feat, attrs, valid, symlog_attrs=True))
+        picks.append((attrs, valid, slot))
+        return attrs[torch.arange(len(slot)), slot]
+
+    feat, _, reward, cont = hl.wm.imagine(start, policy, cfg.horizon)  # (H + 1, N, F), (H, N) x 2
+    attrs, valid, slot = (torch.stack(v) for v in zip(*picks))
+    logp, ent = hl.actor.logp_entropy(feat[:-1], attrs, valid, slot, symlog_attrs=True)  # (H, N)
+    a_loss, c_loss, ac = dreamer_lite.actor_critic_losses(feat, logp, ent, reward, cont, hl.critic,
+                                                          hl.slow_critic, hl.retnorm, cfg.gamma, cfg.lam,
+                                                          cfg.entropy)
+    _step(opts["actor"], a_loss, hl.actor.parameters(), 100.0)
+    _step(opts["critic"], c_loss, hl.critic.parameters(), 100.0)
+    dreamer_lite.ema_update(hl.slow_critic, hl.critic, 0.02)
+    return {k: float(v) for k, v in {**stats, **ac}.items()}
+
+
+# == low-level behaviour model (Section 3.2) ===================================================
 # Interface of a low level (3.2: "any of the existing policy models", plug-and-play):
 #   reset()                      new episode
 #   act(obs, macro) -> (a, done) obs: the env observation (dense, primitive level); macro: Macro.
@@ -651,9 +900,167 @@ def macro_of(macros, slot):
 #                                unsafe or out of step budget; self.outcome names why.
 #   observe(obs, r, term, trunc) optional: the env's answer to the last action, called by the
 #                                training loop (LearnedLowLevel learns from it).
-# PathExecutor below is the default, a planner on the constructor's fused map (VoxelMine actions);
-# LearnedLowLevel (further below) is the paper's kind, a learned policy.
+# LearnedLowLevel is the paper's kind (4.1: a DreamerV3); PathExecutor after it is ours.
 
+# -- learned low level (3.2; 4.1: "we also adopt DreamerV3 as our low-level behavior model") -----------
+# The paper is silent on how the low level is told the macro-action (its low-level observation is not
+# shaped by the high level); ours sees VoxelMine's dense observation plus MACRO_ENC, the one addition
+# that makes "execute this macro" learnable. Each macro is one low-level episode for dreamer_lite
+# (is_first at its start, the RSSM starts afresh): arrival is terminal, the step budget a truncation.
+MACRO_ENC = ("is_frontier", "is_digband", "below", "level", "above", "forward", "right", "up", "budget_left")
+LOW_LEVELS = ("scripted", "learned")
+
+
+def macro_encoding(macro, position, facing, budget_left):
+    """(9,) float32 (MACRO_ENC) of a Macro for an agent at world cell position (3,) facing 0..3:
+    type one-hot (frontier, digband), dig band one-hot (below, level, above), the target's offset in
+    the agent's frame in cells (forward along the facing, right = the turn_right side, up = +y) and
+    the fraction of the macro's step budget left. dreamer_lite's encoder symlogs it."""
+    dx, dy, dz = (int(t) - int(p) for t, p in zip(macro.target, position))
+    (fx, fz), (rx, rz) = envs.FACING_DIRS[facing], envs.FACING_DIRS[(facing + 1) % 4]
+    kind, band = np.eye(2)[macro.type - 1], np.eye(3)[macro.band]
+    return np.concatenate([kind, band, [dx * fx + dz * fz, dx * rx + dz * rz, dy, budget_left]]).astype(np.float32)
+
+
+def macro_distance(macro, position):
+    """Cells still to go: frontier, L1 from the feet to the target cell; digband, L1 from the nearer
+    of feet and head to the target block, minus 1 (0: within a dig action's reach)."""
+    t, p = np.asarray(macro.target), np.asarray(position)
+    if macro.type == FRONTIER:
+        return int(np.abs(t - p).sum())
+    return int(max(min(np.abs(t - p).sum(), np.abs(t - p - (0, 1, 0)).sum()) - 1, 0))
+
+
+def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, cost=0.01):
+    """Reward of one low-level step (our design; the paper gives none): the env reward, plus
+    `progress` per cell of distance gained (macro_distance; a difference of potentials, so walking
+    back and forth earns nothing), `bonus` on arrival, minus `cost` per step."""
+    return float(env_reward + progress * (d_prev - d_now) + bonus * arrived - cost)
+
+
+class LowLevelLearner:
+    """The learned low level's model and data across episodes and checkpoints: a dreamer_lite.Agent
+    (VoxelMine defaults, the flat baseline's size, as 4.1 keeps "the same model size") on the env's
+    observation space plus "macro" (MACRO_ENC), its replay and its update schedule (train_ratio
+    replayed steps per low-level step, uniform random actions for the first `prefill` steps)."""
+
+    def __init__(self, env_space, cfg, seed):
+        kv, _ = dreamer_lite.ENV_DEFAULTS["VoxelMine-v0"]
+        self.dcfg = dreamer_lite.Config(**{**kv, "env": "VoxelMine-v0", "seed": seed, "prefill": cfg.ll_prefill,
+                                           "train_ratio": cfg.ll_train_ratio})
+        dreamer_lite.validate(self.dcfg)
+        self.space = gym.spaces.Dict({**env_space.spaces, "macro": gym.spaces.Box(
+            -np.inf, np.inf, (len(MACRO_ENC),), np.float32)})
+        self.agent = dreamer_lite.Agent(self.space, len(envs.VOXELMINE_ACTIONS), self.dcfg, torch.device("cpu"))
+        self.agent.wm.decoder.scales["macro"] = cfg.ll_macro_scale  # the actor sees the macro only via the latent
+        self.rng = np.random.default_rng((seed, 1))  # the replay's sampling
+        self.replay = dreamer_lite.Replay(self.dcfg.replay_size, 1, self.rng)
+        self.steps, self.updates, self.credit, self.losses = 0, 0, 0.0, []
+
+    def act(self, state, row, learn):
+        """Store the replay row (if learn), pick a_t (random while prefilling), and run the updates
+        this step has earned. -> (state, action int)."""
+        t = dreamer_lite.to_torch(row, self.space, self.agent.device)
+        state, a = self.agent.act(state, t["obs"], t["action"], t["is_first"],
+                                  random=learn and self.steps < self.dcfg.prefill)
+        if learn:
+            self.replay.add(row)
+            self.steps += 1
+            if self.steps >= self.dcfg.prefill:
+                self.credit += self.dcfg.train_ratio / (self.dcfg.batch_size * self.dcfg.seq_len)
+            while self.credit >= 1.0:
+                batch = self.replay.sample(self.dcfg.batch_size, self.dcfg.seq_len)
+                self.losses.append(self.agent.update(dreamer_lite.to_torch(batch, self.space, self.agent.device)))
+                self.updates, self.credit = self.updates + 1, self.credit - 1.0
+        return state, int(a[0].argmax())
+
+    def state_dict(self):
+        return {**{k: m.state_dict() for k, m in self.agent.modules().items()}, "replay": self.replay.state_dict(),
+                "rng": self.rng.bit_generator.state, "counters": (self.steps, self.updates, self.credit)}
+
+    def load_state_dict(self, s):
+        for k, m in self.agent.modules().items():
+            m.load_state_dict(s[k])
+        self.replay.load_state_dict(s["replay"])
+        self.rng.bit_generator.state = s["rng"]
+        self.steps, self.updates, self.credit = s["counters"]
+
+
+class LearnedLowLevel:
+    """Low level (3.2) with the PathExecutor's interface, acting with a LowLevelLearner.
+
+    constructor: the caller's EmbodiedGraphConstructor (read for arrival: a digband is dug once its
+    target block is known to be open); learner: LowLevelLearner; learn: store rows and train
+    (False: evaluation). A macro ends on arrival (frontier: the feet on the target cell; digband: the
+    target block dug), or when its `budget` steps are spent (outcome "budget", or "blocked" if it got no
+    nearer, which makes the target taboo as a blocked PathExecutor macro does). observe() takes the
+    env's reward and the episode end (training loop only)."""
+
+    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None):
+        self.con, self.learner, self.learn, self.budget = constructor, learner, learn, budget
+        self.reward_kw = reward_kw or {}
+        self.reset()
+
+    def reset(self):
+        self.macro, self.outcome, self.env_reward = None, None, 0.0
+
+    def _arrived(self, obs):
+        if self.macro.type == FRONTIER:
+            return tuple(int(v) for v in obs["position"]) == self.macro.target
+        t = np.asarray(self.macro.target) - self.con.roi.origin
+        if not ((t >= 0).all() and (t < self.con.cfg.S).all()):
+            return False
+        b = int(self.con.roi.grid[tuple(t)])
+        return b != envs.UNKNOWN and not envs.IS_SOLID[b]
+
+    def _row(self, obs, first, terminal=False):
+        """One dreamer_lite replay row for this step; its reward is macro_reward since the last row."""
+        d, arrived = macro_distance(self.macro, obs["position"]), (not first) and self._arrived(obs)
+        r = 0.0 if first else macro_reward(self.env_reward, self.d, d, arrived, **self.reward_kw)
+        self.d, self.env_reward = d, 0.0
+        x = {k: np.asarray(v)[None] for k, v in obs.items()}
+        x["macro"] = macro_encoding(self.macro, obs["position"], int(obs["facing"]),
+                                    1.0 - self.steps / self.budget)[None]
+        return dreamer_lite.make_row(x, np.array([self.prev]), np.array([r]), np.array([first]),
+                                     np.array([terminal or arrived]), len(envs.VOXELMINE_ACTIONS)), arrived
+
+    def act(self, obs, macro):
+        """(action, done) for this step of `macro` (the interface above PathExecutor)."""
+        if macro is not self.macro:  # a new macro: a new low-level episode
+            self.macro, self.steps, self.prev, self.outcome = macro, 0, 0, None
+            self.state = self.learner.agent.wm.rssm.initial(1)
+            if self._arrived(obs):
+                return self._end("arrived")
+            row, _ = self._row(obs, first=True)
+            self.d0 = self.d  # distance at the start (a budget end without progress reads as blocked)
+        else:
+            row, arrived = self._row(obs, first=False)
+            if arrived or self.steps >= self.budget:
+                if self.learn:  # the macro's last row: terminal on arrival, a truncation on budget
+                    self.learner.replay.add(row)
+                if arrived:
+                    return self._end("arrived" if macro.type == FRONTIER else "dug")
+                return self._end("budget" if self.d < self.d0 else "blocked")  # no ground gained: blocked
+        self.state, self.prev = self.learner.act(self.state, row, self.learn)
+        self.steps += 1
+        return self.prev, False
+
+    def observe(self, obs, reward, terminated, truncated):
+        """The env's answer to the last action. The episode's end closes the running macro's
+        low-level episode (terminal if the agent died)."""
+        self.env_reward += float(reward)
+        if (terminated or truncated) and self.macro is not None:
+            if self.learn:
+                self.learner.replay.add(self._row(obs, first=False, terminal=terminated)[0])
+            self._end("died" if terminated else "time")
+
+    def _end(self, why):
+        self.outcome, self.macro = why, None
+        return None, True
+
+
+# -- scripted low level (ours: the upper bound of a perfect low level, not in the paper) --------------
+# A BFS walker and digger on the constructor's fused map, VoxelMine's actions; the default low level.
 # move kinds of the walk graph (the same moves as Eq. 7 with step_moves): flat, step up, step down
 MOVES = tuple((dx, dy, dz) for dy in (0, 1, -1) for dx, dz in H4)
 # block offsets (from the feet cell) a dig action reaches: front feet/head, under the feet, above the head
@@ -973,164 +1380,8 @@ class PathExecutor:
         return None
 
 
-# -- learned low level (3.2; 4.1: "we also adopt DreamerV3 as our low-level behavior model") -----------
-# The paper is silent on how the low level is told the macro-action (its low-level observation is not
-# shaped by the high level); ours sees VoxelMine's dense observation plus MACRO_ENC, the one addition
-# that makes "execute this macro" learnable. Each macro is one low-level episode for dreamer_lite
-# (is_first at its start, the RSSM starts afresh): arrival is terminal, the step budget a truncation.
-MACRO_ENC = ("is_frontier", "is_digband", "below", "level", "above", "forward", "right", "up", "budget_left")
-LOW_LEVELS = ("scripted", "learned")
-
-
-def macro_encoding(macro, position, facing, budget_left):
-    """(9,) float32 (MACRO_ENC) of a Macro for an agent at world cell position (3,) facing 0..3:
-    type one-hot (frontier, digband), dig band one-hot (below, level, above), the target's offset in
-    the agent's frame in cells (forward along the facing, right = the turn_right side, up = +y) and
-    the fraction of the macro's step budget left. dreamer_lite's encoder symlogs it."""
-    dx, dy, dz = (int(t) - int(p) for t, p in zip(macro.target, position))
-    (fx, fz), (rx, rz) = envs.FACING_DIRS[facing], envs.FACING_DIRS[(facing + 1) % 4]
-    kind, band = np.eye(2)[macro.type - 1], np.eye(3)[macro.band]
-    return np.concatenate([kind, band, [dx * fx + dz * fz, dx * rx + dz * rz, dy, budget_left]]).astype(np.float32)
-
-
-def macro_distance(macro, position):
-    """Cells still to go: frontier, L1 from the feet to the target cell; digband, L1 from the nearer
-    of feet and head to the target block, minus 1 (0: within a dig action's reach)."""
-    t, p = np.asarray(macro.target), np.asarray(position)
-    if macro.type == FRONTIER:
-        return int(np.abs(t - p).sum())
-    return int(max(min(np.abs(t - p).sum(), np.abs(t - p - (0, 1, 0)).sum()) - 1, 0))
-
-
-def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, cost=0.01):
-    """Reward of one low-level step (our design; the paper gives none): the env reward, plus
-    `progress` per cell of distance gained (macro_distance; a difference of potentials, so walking
-    back and forth earns nothing), `bonus` on arrival, minus `cost` per step."""
-    return float(env_reward + progress * (d_prev - d_now) + bonus * arrived - cost)
-
-
-class LowLevelLearner:
-    """The learned low level's model and data across episodes and checkpoints: a dreamer_lite.Agent
-    (VoxelMine defaults, the flat baseline's size, as 4.1 keeps "the same model size") on the env's
-    observation space plus "macro" (MACRO_ENC), its replay and its update schedule (train_ratio
-    replayed steps per low-level step, uniform random actions for the first `prefill` steps)."""
-
-    def __init__(self, env_space, cfg, seed):
-        kv, _ = dreamer_lite.ENV_DEFAULTS["VoxelMine-v0"]
-        self.dcfg = dreamer_lite.Config(**{**kv, "env": "VoxelMine-v0", "seed": seed, "prefill": cfg.ll_prefill,
-                                           "train_ratio": cfg.ll_train_ratio})
-        dreamer_lite.validate(self.dcfg)
-        self.space = gym.spaces.Dict({**env_space.spaces, "macro": gym.spaces.Box(
-            -np.inf, np.inf, (len(MACRO_ENC),), np.float32)})
-        self.agent = dreamer_lite.Agent(self.space, len(envs.VOXELMINE_ACTIONS), self.dcfg, torch.device("cpu"))
-        self.agent.wm.decoder.scales["macro"] = cfg.ll_macro_scale  # the actor sees the macro only via the latent
-        self.rng = np.random.default_rng((seed, 1))  # the replay's sampling
-        self.replay = dreamer_lite.Replay(self.dcfg.replay_size, 1, self.rng)
-        self.steps, self.updates, self.credit, self.losses = 0, 0, 0.0, []
-
-    def act(self, state, row, learn):
-        """Store the replay row (if learn), pick a_t (random while prefilling), and run the updates
-        this step has earned. -> (state, action int)."""
-        t = dreamer_lite.to_torch(row, self.space, self.agent.device)
-        state, a = self.agent.act(state, t["obs"], t["action"], t["is_first"],
-                                  random=learn and self.steps < self.dcfg.prefill)
-        if learn:
-            self.replay.add(row)
-            self.steps += 1
-            if self.steps >= self.dcfg.prefill:
-                self.credit += self.dcfg.train_ratio / (self.dcfg.batch_size * self.dcfg.seq_len)
-            while self.credit >= 1.0:
-                batch = self.replay.sample(self.dcfg.batch_size, self.dcfg.seq_len)
-                self.losses.append(self.agent.update(dreamer_lite.to_torch(batch, self.space, self.agent.device)))
-                self.updates, self.credit = self.updates + 1, self.credit - 1.0
-        return state, int(a[0].argmax())
-
-    def state_dict(self):
-        return {**{k: m.state_dict() for k, m in self.agent.modules().items()}, "replay": self.replay.state_dict(),
-                "rng": self.rng.bit_generator.state, "counters": (self.steps, self.updates, self.credit)}
-
-    def load_state_dict(self, s):
-        for k, m in self.agent.modules().items():
-            m.load_state_dict(s[k])
-        self.replay.load_state_dict(s["replay"])
-        self.rng.bit_generator.state = s["rng"]
-        self.steps, self.updates, self.credit = s["counters"]
-
-
-class LearnedLowLevel:
-    """Low level (3.2) with the PathExecutor's interface, acting with a LowLevelLearner.
-
-    constructor: the caller's EmbodiedGraphConstructor (read for arrival: a digband is dug once its
-    target block is known to be open); learner: LowLevelLearner; learn: store rows and train
-    (False: evaluation). A macro ends on arrival (frontier: the feet on the target cell; digband: the
-    target block dug), or when its `budget` steps are spent (outcome "budget", or "blocked" if it got no
-    nearer, which makes the target taboo as a blocked PathExecutor macro does). observe() takes the
-    env's reward and the episode end (training loop only)."""
-
-    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None):
-        self.con, self.learner, self.learn, self.budget = constructor, learner, learn, budget
-        self.reward_kw = reward_kw or {}
-        self.reset()
-
-    def reset(self):
-        self.macro, self.outcome, self.env_reward = None, None, 0.0
-
-    def _arrived(self, obs):
-        if self.macro.type == FRONTIER:
-            return tuple(int(v) for v in obs["position"]) == self.macro.target
-        t = np.asarray(self.macro.target) - self.con.roi.origin
-        if not ((t >= 0).all() and (t < self.con.cfg.S).all()):
-            return False
-        b = int(self.con.roi.grid[tuple(t)])
-        return b != envs.UNKNOWN and not envs.IS_SOLID[b]
-
-    def _row(self, obs, first, terminal=False):
-        """One dreamer_lite replay row for this step; its reward is macro_reward since the last row."""
-        d, arrived = macro_distance(self.macro, obs["position"]), (not first) and self._arrived(obs)
-        r = 0.0 if first else macro_reward(self.env_reward, self.d, d, arrived, **self.reward_kw)
-        self.d, self.env_reward = d, 0.0
-        x = {k: np.asarray(v)[None] for k, v in obs.items()}
-        x["macro"] = macro_encoding(self.macro, obs["position"], int(obs["facing"]),
-                                    1.0 - self.steps / self.budget)[None]
-        return dreamer_lite.make_row(x, np.array([self.prev]), np.array([r]), np.array([first]),
-                                     np.array([terminal or arrived]), len(envs.VOXELMINE_ACTIONS)), arrived
-
-    def act(self, obs, macro):
-        """(action, done) for this step of `macro` (the interface above PathExecutor)."""
-        if macro is not self.macro:  # a new macro: a new low-level episode
-            self.macro, self.steps, self.prev, self.outcome = macro, 0, 0, None
-            self.state = self.learner.agent.wm.rssm.initial(1)
-            if self._arrived(obs):
-                return self._end("arrived")
-            row, _ = self._row(obs, first=True)
-            self.d0 = self.d  # distance at the start (a budget end without progress reads as blocked)
-        else:
-            row, arrived = self._row(obs, first=False)
-            if arrived or self.steps >= self.budget:
-                if self.learn:  # the macro's last row: terminal on arrival, a truncation on budget
-                    self.learner.replay.add(row)
-                if arrived:
-                    return self._end("arrived" if macro.type == FRONTIER else "dug")
-                return self._end("budget" if self.d < self.d0 else "blocked")  # no ground gained: blocked
-        self.state, self.prev = self.learner.act(self.state, row, self.learn)
-        self.steps += 1
-        return self.prev, False
-
-    def observe(self, obs, reward, terminated, truncated):
-        """The env's answer to the last action. The episode's end closes the running macro's
-        low-level episode (terminal if the agent died)."""
-        self.env_reward += float(reward)
-        if (terminated or truncated) and self.macro is not None:
-            if self.learn:
-                self.learner.replay.add(self._row(obs, first=False, terminal=terminated)[0])
-            self._end("died" if terminated else "time")
-
-    def _end(self, why):
-        self.outcome, self.macro = why, None
-        return None, True
-
-
-# -- high-level choosers (3.1.2 action space; ablations of the learned high level) -------------------
+# == the RWM agent (Sections 3.1-3.2) ===========================================================
+# -- high-level choosers without a model (ablations of the learned high level, 3.1.2 action space) --
 class UniformChooser:
     """Uniform choice among the valid candidate slots (ablation: no high-level model)."""
 
@@ -1156,31 +1407,6 @@ class GreedyChooser:
         return int(np.argmax(np.where(valid, macros.score, -np.inf)))
 
 
-# -- graph metrics: the L_graph targets of Eq. 3 ------------------------------------------------------
-GRAPH_METRICS = ("frontier_below", "frontier_level", "frontier_above", "digband_below", "digband_level",
-                 "digband_above", "valid_frac", "score_mean", "score_max", "lava_known",
-                 "lava_near", "reachable", "depth", "health")
-
-
-def graph_metrics(graph, macros, n_lava, n_reach, depth, health):
-    """Eq. 3 L_graph targets (paper: "several metrics to describe the graph"; ours below).
-
-    graph: EmbodiedGraph; macros: MacroActions; n_lava: known lava cells in the ROI; n_reach: |S_t|;
-    depth: agent feet y / world height; health: in [0, 1]. Returns (14,) float32, columns
-    GRAPH_METRICS: log1p node counts per type x band, fraction of valid slots, mean and max s_n of
-    the valid slots, log1p known lava, exp(-nearest node's lava distance / 3), log1p |S_t|, depth,
-    health."""
-    counts = np.zeros((2, 3))
-    ok = graph.node_mask & (graph.node_type > AGENT)
-    np.add.at(counts, (graph.node_type[ok] - 1, graph.band[ok]), 1)
-    s = macros.score[macros.valid]
-    lava_near = np.exp(-np.min(graph.lava_dist[ok], initial=np.inf) / 3.0)
-    return np.concatenate([np.log1p(counts).ravel(), [macros.valid.mean(),
-                           s.mean() if len(s) else 0.0, s.max() if len(s) else 0.0, np.log1p(n_lava),
-                           lava_near, np.log1p(n_reach), depth, health]]).astype(np.float32)
-
-
-# -- the RWM agent loop (Sections 3.1-3.2) -------------------------------------------------------------
 class RWMAgent:
     """Hierarchical RWM agent with envs.evaluate's policy protocol (reset(env, obs), act(obs)).
 
@@ -1271,237 +1497,6 @@ class RWMAgent:
 CHOOSERS = ("uniform", "greedy", "learned")
 
 
-# -- high-level world model (Section 3.1, Eq. 2-5) -------------------------------------------------------
-GRAPH_KEYS = ("node_feat", "node_mask", "edge_index", "edge_feat", "edge_mask")
-A_DIM = len(MACRO_ATTRS)  # a high-level action is fed to the RSSM as its candidate's attributes
-
-
-def graph_obs(graph, macros, valid, metrics):
-    """One high-level observation x_t as numpy arrays: the graph tensors (GRAPH_KEYS), the
-    candidates (attrs (M, 15), valid (M,)) and the L_graph targets (metrics (14,))."""
-    return {**{k: getattr(graph, k) for k in GRAPH_KEYS}, "attrs": macros.attrs, "valid": valid,
-            "metrics": metrics}
-
-
-class GraphEncoder(nn.Module):
-    """Message passing over the embodied graph (Section 2), then masked mean/max pooling: the
-    observation embedding of the RSSM posterior q(z_t | h_t, x_t) (Eq. 4-5).
-
-    forward(obs): obs dict with node_feat (..., N, 9), node_mask (..., N), edge_index (..., E, 2)
-    (src, dst), edge_feat (..., E, 3), edge_mask (..., E) -> (..., embed_dim). Each round: messages
-    m_e = MLP([h_src, h_dst, e]) on unmasked edges, summed into dst, h <- h + MLP([h, sum]).
-    Invariant to node order and padding; masked nodes and edges have no influence."""
-
-    def __init__(self, units=32, rounds=2, embed_dim=64):
-        super().__init__()
-        self.embed_dim = embed_dim
-        self.node_in = dreamer_lite.mlp(len(NODE_FEATURES), units, units, 1)
-        e_in = 2 * units + len(EDGE_FEATURES)
-        self.msg = nn.ModuleList(dreamer_lite.mlp(e_in, units, units, 1) for _ in range(rounds))
-        self.upd = nn.ModuleList(dreamer_lite.mlp(2 * units, units, units, 1) for _ in range(rounds))
-        self.out = dreamer_lite.mlp(2 * units, embed_dim, units, 1)
-
-    def forward(self, obs):
-        nf = obs["node_feat"]
-        lead, (N, _), E = nf.shape[:-2], nf.shape[-2:], obs["edge_index"].shape[-2]
-        m = obs["node_mask"].reshape(-1, N, 1).float()                     # (B, N, 1)
-        em = obs["edge_mask"].reshape(-1, E, 1).float()                    # (B, E, 1)
-        ei = obs["edge_index"].reshape(-1, E, 2).long()                    # (B, E, 2)
-        ef = dreamer_lite.symlog(obs["edge_feat"].reshape(-1, E, len(EDGE_FEATURES)).float())
-        h = self.node_in(dreamer_lite.symlog(nf.reshape(-1, N, nf.shape[-1]).float())) * m  # (B, N, U)
-        U = h.shape[-1]
-        src, dst = ei[..., :1].expand(-1, -1, U), ei[..., 1:].expand(-1, -1, U)  # (B, E, U)
-        for msg, upd in zip(self.msg, self.upd):
-            e = msg(torch.cat([h.gather(1, src), h.gather(1, dst), ef], -1)) * em  # (B, E, U)
-            agg = torch.zeros_like(h).scatter_add(1, dst, e)                       # (B, N, U)
-            h = (h + upd(torch.cat([h, agg], -1))) * m
-        mean = h.sum(1) / m.sum(1).clamp(min=1.0)                                  # (B, U)
-        mx = h.masked_fill(m == 0, -1e4).max(1).values                             # (B, U)
-        return self.out(torch.cat([mean, mx], -1)).reshape(*lead, self.embed_dim)
-
-
-class GraphHeads(nn.Module):
-    """Decoder of the high-level world model: L_graph of Eq. 3 and the action-space proposer (3.1.2).
-
-    L_graph: squared error of the graph metrics (GRAPH_METRICS, see graph_metrics) predicted from
-    the feature (paper: "we design several metrics to describe the graph and reconstruct these").
-    Proposer: from the feature, M candidate attribute vectors (symlog space) and validity logits,
-    so that imagination has candidates; trained on the generated ones (paper silent on its loss:
-    masked squared error on attributes + validity cross-entropy, added to L_pred)."""
-
-    def __init__(self, feat_dim, M, units=64, layers=2):
-        super().__init__()
-        self.M = M
-        self.metrics = dreamer_lite.mlp(feat_dim, len(GRAPH_METRICS), units, layers)
-        self.proposer = dreamer_lite.mlp(feat_dim, M * (A_DIM + 1), units, layers)
-
-    def propose(self, feat):
-        """(..., F) -> (attrs (..., M, 15) in symlog space, validity logits (..., M))."""
-        out = self.proposer(feat).reshape(*feat.shape[:-1], self.M, A_DIM + 1)
-        return out[..., :A_DIM], out[..., A_DIM]
-
-    def loss(self, feat, obs):
-        """(B, T, F) features, obs with metrics (B, T, 14), attrs (B, T, M, 15), valid (B, T, M)
-        -> (B, T) L_graph + L_prop. The two parts of the last call stay in self.parts."""
-        l_graph = ((self.metrics(feat) - obs["metrics"]) ** 2).sum(-1)
-        attrs, vlogit = self.propose(feat)
-        valid = obs["valid"].float()
-        err = ((attrs - dreamer_lite.symlog(obs["attrs"])) ** 2).sum(-1)      # (B, T, M)
-        l_attr = (err * valid).sum(-1) / valid.sum(-1).clamp(min=1)
-        l_valid = F.binary_cross_entropy_with_logits(vlogit, valid, reduction="none").sum(-1)
-        self.parts = {"graph": l_graph.mean().item(), "prop": (l_attr + l_valid).mean().item()}
-        return l_graph + l_attr + l_valid
-
-
-class SlotActor(nn.Module):
-    """High-level actor π(slot | s_t, candidates): scores each candidate's attributes against the
-    latent feature, logit_i = <f(feat), g(symlog(attrs_i))> (two small MLPs, a dot product: cheap
-    for M candidates), and takes a masked softmax over the valid slots (3.1.2: "the nominated nodes
-    and their geometrical attributes serve as the action space"), with unimix among the valid
-    slots (DreamerV3's 1%)."""
-
-    def __init__(self, feat_dim, units=32, unimix=0.01):
-        super().__init__()
-        self.f = dreamer_lite.mlp(feat_dim, units, units, 1)
-        self.g = dreamer_lite.mlp(A_DIM, units, units, 1)
-        self.unimix = unimix
-
-    def probs(self, feat, attrs, valid, symlog_attrs=False):
-        """feat (..., F), attrs (..., M, 15) (raw, or symlog if symlog_attrs), valid (..., M) bool
-        -> (..., M) probabilities, exactly 0 on invalid slots."""
-        a = attrs if symlog_attrs else dreamer_lite.symlog(attrs)
-        logits = (self.g(a) @ self.f(feat).unsqueeze(-1))[..., 0]                  # (..., M)
-        logits = logits.masked_fill(~valid, -torch.inf)
-        n = valid.sum(-1, keepdim=True).clamp(min=1)
-        p = (1 - self.unimix) * logits.softmax(-1) + self.unimix * valid.float() / n
-        return torch.where(valid, p, torch.zeros_like(p))
-
-    def logp_entropy(self, feat, attrs, valid, slot, symlog_attrs=False):
-        """(..., F), (..., M, 15), (..., M), slot (...) long -> (log π(slot), H[π]), each (...)."""
-        p = self.probs(feat, attrs, valid, symlog_attrs)
-        logp = torch.log(p.clamp(min=1e-12))
-        return logp.gather(-1, slot.unsqueeze(-1))[..., 0], -(p * logp).sum(-1)
-
-
-class HighLevel(nn.Module):
-    """The learned high level: world model (GraphEncoder -> RSSM -> GraphHeads, reward, continue;
-    dreamer_lite.WorldModel gives Eq. 2-5), SlotActor, Critic and its slow copy, ReturnNorm."""
-
-    def __init__(self, cfg, M):
-        super().__init__()
-        enc = GraphEncoder(cfg.gnn_units, cfg.gnn_rounds, cfg.embed)
-        rssm = dreamer_lite.RSSM(enc.embed_dim, A_DIM, cfg.deter, cfg.groups, cfg.classes, cfg.units)
-        heads = GraphHeads(rssm.feat_dim, M, cfg.units, cfg.layers)
-        self.wm = dreamer_lite.WorldModel(enc, heads, rssm, cfg.units, cfg.layers)
-        self.actor = SlotActor(rssm.feat_dim, cfg.gnn_units)
-        self.critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers)
-        self.slow_critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers).requires_grad_(False)
-        self.slow_critic.load_state_dict(self.critic.state_dict())
-        self.retnorm = dreamer_lite.ReturnNorm()
-
-
-def sample_slot(p, greedy=False):
-    """(N, M) probabilities -> (N,) long slots (torch's generator, so seeded runs repeat)."""
-    return p.argmax(-1) if greedy else torch.multinomial(p, 1)[:, 0]
-
-
-class LearnedChooser:
-    """High-level policy at acting time: posterior step of the RSSM on G^t, then a slot ~ π.
-    hl: HighLevel; greedy: take the most probable slot instead of sampling."""
-
-    def __init__(self, hl, greedy=False):
-        self.hl, self.greedy = hl, greedy
-
-    def reset(self):
-        self.state = self.hl.wm.rssm.initial(1)
-        self.prev = torch.zeros(1, A_DIM)  # a_{t-1}: symlog attrs of the last chosen candidate
-        self.first = torch.ones(1)
-
-    def choose(self, macros, valid, graph, metrics):
-        x = {k: torch.as_tensor(v)[None] for k, v in graph_obs(graph, macros, valid, metrics).items()}
-        wm = self.hl.wm
-        with torch.no_grad():
-            self.state = wm.rssm.obs_step(self.state, self.prev, wm.encoder(x), self.first)
-            p = self.hl.actor.probs(wm.rssm.feat(self.state), x["attrs"], x["valid"])  # (1, M)
-        slot = int(sample_slot(p, self.greedy)[0])
-        self.prev, self.first = dreamer_lite.symlog(x["attrs"][:, slot]), torch.zeros(1)
-        return slot
-
-
-# -- training: world model (Eq. 2-5) and actor-critic in imagination -------------------------------------
-def hl_row(x, prev_action, reward, is_first, is_terminal):
-    """One replay row (dreamer_lite.Replay layout, one env): obs_t, a_{t-1}, r_t (the env reward
-    summed over macro t-1), is_first, is_terminal. Stored compactly (float16 / int16)."""
-    small = {"node_feat": np.float16, "edge_feat": np.float16, "attrs": np.float16, "edge_index": np.int16}
-    row = {f"obs/{k}": np.asarray(v, small.get(k))[None] for k, v in x.items()}
-    row.update(action=np.asarray(prev_action, np.float32)[None], reward=np.float32([reward]),
-               is_first=np.float32([is_first]), is_terminal=np.float32([is_terminal]))
-    return row
-
-
-def to_batch(rows):
-    """Replay sample {name: (B, T, ...)} -> tensors as WorldModel.loss reads them."""
-    obs = {}
-    for k, v in rows.items():
-        if k.startswith("obs/"):
-            t = torch.as_tensor(v)
-            obs[k[4:]] = t.long() if k == "obs/edge_index" else t if t.dtype == torch.bool else t.float()
-    out = {k: torch.as_tensor(v).float() for k, v in rows.items() if not k.startswith("obs/")}
-    return {"obs": obs, **out}
-
-
-def make_optimisers(hl, cfg):
-    return {"wm": torch.optim.Adam(hl.wm.parameters(), cfg.wm_lr, eps=1e-8),
-            "actor": torch.optim.Adam(hl.actor.parameters(), cfg.ac_lr, eps=1e-5),
-            "critic": torch.optim.Adam(hl.critic.parameters(), cfg.ac_lr, eps=1e-5)}
-
-
-def _step(opt, loss, params, clip):
-    if not torch.isfinite(loss):
-        raise FloatingPointError(f"loss is {loss.item()}")
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    torch.nn.utils.clip_grad_norm_(params, clip)
-    opt.step()
-
-
-def update(hl, opts, batch, cfg):
-    """One world-model step on Eq. 2 (L_pred = L_graph + L_prop + L_rew + L_con, Eq. 3; L_dyn, L_rep
-    with free bits, Eq. 4-5; betas 1, 0.5, 0.1 as DreamerV3), then one actor and critic step on
-    imagined macro-action sequences from every posterior state. -> {name: float}."""
-    loss, stats, states = hl.wm.loss(batch, cfg.free_nats, (1.0, 0.5, 0.1))  # Eq. 2
-    _step(opts["wm"], loss, hl.wm.parameters(), 1000.0)
-    stats.update(hl.wm.decoder.parts)
-    keep = torch.randperm(cfg.batch_size * cfg.seq_len)[:cfg.imag_starts]  # paper silent: a subset of starts
-    start = {k: v.reshape(-1, v.shape[-1])[keep] for k, v in states.items()}  # (N, ...)
-    picks = []
-
-    def policy(feat):  # (N, F) -> (N, 15): imagined candidates (proposer), slot ~ π, its attrs
-        attrs, vlogit = hl.wm.decoder.propose(feat)                      # (N, M, 15), (N, M)
-        valid = (vlogit > 0) | (vlogit == vlogit.max(-1, keepdim=True).values)  # at least one slot
-        slot = sample_slot(hl.actor.probs(feat, attrs, valid, symlog_attrs=True))
-        picks.append((attrs, valid, slot))
-        return attrs[torch.arange(len(slot)), slot]
-
-    feat, _, reward, cont = hl.wm.imagine(start, policy, cfg.horizon)  # (H + 1, N, F), (H, N) x 2
-    attrs, valid, slot = (torch.stack(v) for v in zip(*picks))
-    logp, ent = hl.actor.logp_entropy(feat[:-1], attrs, valid, slot, symlog_attrs=True)  # (H, N)
-    a_loss, c_loss, ac = dreamer_lite.actor_critic_losses(feat, logp, ent, reward, cont, hl.critic,
-                                                          hl.slow_critic, hl.retnorm, cfg.gamma, cfg.lam,
-                                                          cfg.entropy)
-    _step(opts["actor"], a_loss, hl.actor.parameters(), 100.0)
-    _step(opts["critic"], c_loss, hl.critic.parameters(), 100.0)
-    dreamer_lite.ema_update(hl.slow_critic, hl.critic, 0.02)
-    return {k: float(v) for k, v in {**stats, **ac}.items()}
-
-
-METRIC_FIELDS = ("episode", "env_step", "hl_step", "updates", "return", "length", "died", "materials",
-                 "success", "wm", "graph", "prop", "rew", "con", "dyn", "rep", "actor", "critic", "entropy",
-                 "ret", "macros", "completed", "ll_updates", "ll_wm", "ll_actor", "ll_ret", "sps", "wall")
-# macros / completed: macro-actions that ended in the episode / that arrived or dug; ll_: the learned low level
-TIMING_FIELDS = ("sps", "wall")  # the only columns that differ between two runs of one seed
-
-
 def low_level(cfg, learner=None, learn=False):
     """Factory constructor -> low level for RWMAgent: the PathExecutor with cfg's rule switches, or
     (cfg.low_level learned) a LearnedLowLevel acting with `learner` (a LowLevelLearner)."""
@@ -1518,6 +1513,14 @@ def make_chooser(name, hl, seed):
         raise ValueError(f"unknown chooser {name!r}; allowed: {', '.join(CHOOSERS)}")
     return {"uniform": lambda: UniformChooser(seed), "greedy": GreedyChooser,
             "learned": lambda: LearnedChooser(hl)}[name]()
+
+
+# == training (the high level: Eq. 2-5 and actor-critic; a learned low level online) ===============
+METRIC_FIELDS = ("episode", "env_step", "hl_step", "updates", "return", "length", "died", "materials",
+                 "success", "wm", "graph", "prop", "rew", "con", "dyn", "rep", "actor", "critic", "entropy",
+                 "ret", "macros", "completed", "ll_updates", "ll_wm", "ll_actor", "ll_ret", "sps", "wall")
+# macros / completed: macro-actions that ended in the episode / that arrived or dug; ll_: the learned low level
+TIMING_FIELDS = ("sps", "wall")  # the only columns that differ between two runs of one seed
 
 
 def validate(cfg):
@@ -1677,7 +1680,7 @@ def train(cfg):
     return summary
 
 
-# -- evaluation and figures ------------------------------------------------------------------------------
+# == evaluation (Table 1: SR / SL / SVR) ========================================================
 def evaluate_run(cfg, hl, run_dir, trained_steps, learner=None):
     """Table 1 of the paper: SR / SL / SVR for stone, iron, gold, diamond from one set of episodes
     (envs.evaluate_ladder's protocol: every episode played to the time budget; worlds eval_seed ..
@@ -1726,74 +1729,7 @@ def macro_type_stats(stats):
     return out
 
 
-# -- what a learned low level learned (python rwm.py probe RUN_DIR) -------------------------------------
-DIRECTIONS = ("ahead", "behind", "right", "left")
-
-
-def direction_of(macro_enc):
-    """(N, 9) MACRO_ENC rows -> (N,) index into DIRECTIONS of the target's bearing in the agent's frame."""
-    fwd, right = macro_enc[:, MACRO_ENC.index("forward")], macro_enc[:, MACRO_ENC.index("right")]
-    side = np.where(right > 0, 2, 3)
-    return np.where(np.abs(fwd) >= np.abs(right), np.where(fwd > 0, 0, 1), side)
-
-
-@torch.no_grad()
-def probe_low_level(learner, rows=16000, T=64):
-    """On the last `rows` replay steps of a LowLevelLearner: how well the latent keeps the macro (mean
-    |error| of its reconstruction per MACRO_ENC entry, beside predicting each entry's mean), how well the
-    reward head predicts the macro reward (correlation), and the actor's mean action probabilities by
-    macro type and target bearing (DIRECTIONS). -> dict."""
-    D, rep, agent = learner.replay.data, learner.replay, learner.agent
-    m = min(rows, rep.size) // T * T
-    if m == 0:
-        raise ValueError(f"the replay holds {rep.size} steps; probing needs rows >= T = {T} of them")
-    idx = ((rep.ptr - m + np.arange(m)) % rep.capacity).reshape(-1, T)  # (S, T) the newest steps, in order
-    feat = []
-    for chunk in np.array_split(idx, max(1, len(idx) // 16)):
-        b = dreamer_lite.to_torch({k: v[chunk][:, :, 0] for k, v in D.items()}, learner.space, agent.device)
-        states, _, _ = agent.wm.rssm.observe(agent.wm.encoder(b["obs"]), b["action"], b["is_first"])
-        feat.append(agent.wm.rssm.feat(states).reshape(T * len(chunk), -1))
-    feat, flat = torch.cat(feat), idx.reshape(-1)  # (S*T, F), (S*T,)
-    enc, r, first = D["obs/macro"][flat, 0].astype(float), D["reward"][flat, 0], D["is_first"][flat, 0] > 0
-    rec = agent.wm.decoder.predict(feat)["macro"].double().cpu().numpy()  # (S*T, 9), as enc
-    r_hat = agent.wm.twohot.mean(agent.wm.reward(feat)).cpu().numpy()  # (S*T,), as r
-    probs = agent.actor.probs(feat).double().cpu().numpy()  # (S*T, A)
-    out = {"rows": len(flat), "macro_error": dict(zip(MACRO_ENC, np.abs(rec - enc).mean(0).round(3).tolist())),
-           "macro_error_of_mean": dict(zip(MACRO_ENC, np.abs(enc - enc.mean(0)).mean(0).round(3).tolist())),
-           "reward_corr": round(float(np.corrcoef(r_hat[~first], r[~first])[0, 1]), 3), "actor": {}}
-    bearing = direction_of(enc)
-    for kind in ("frontier", "digband"):
-        col = MACRO_ENC.index(f"is_{kind}")
-        for d, name in enumerate(DIRECTIONS):
-            sel = (enc[:, col] > 0.5) & (bearing == d)
-            if sel.sum():
-                out["actor"][f"{kind}_{name}"] = {"rows": int(sel.sum()), **dict(zip(
-                    envs.VOXELMINE_ACTIONS, probs[sel].mean(0).round(3).tolist()))}
-    return out
-
-
-def probe_main(argv):
-    p = argparse.ArgumentParser(prog="python rwm.py probe", description="What a run's learned low level "
-                                "learned, on its own replay: the macro's reconstruction error, the reward "
-                                "head's correlation, the actor's action probabilities by target bearing.")
-    p.add_argument("run_dir", help="a run folder of `rwm.py --low-level learned` (reads config.json, checkpoint.pt)")
-    p.add_argument("--rows", type=int, default=16000, help="last replay steps to probe")
-    args = p.parse_args(argv)
-    with open(os.path.join(args.run_dir, "config.json")) as f:
-        cfg = Config(**json.load(f))
-    if cfg.low_level != "learned":
-        p.error(f"{args.run_dir} ran the {cfg.low_level} low level; probe needs --low-level learned")
-    learner = LowLevelLearner(envs.VoxelMineEnv().observation_space, cfg, cfg.seed)
-    learner.load_state_dict(torch.load(os.path.join(args.run_dir, "checkpoint.pt"), weights_only=False)["low"])
-    try:
-        out = probe_low_level(learner, args.rows)
-    except ValueError as e:
-        p.error(str(e))
-    print(json.dumps(out, indent=1))
-    return out
-
-
-# -- Table 1 from the run folders ------------------------------------------------------------------------
+# == reporting: Table 1 from the run folders, graph figures, the low-level probe ====================
 def table_rows(evals):
     """Group Table 1 evaluations into rows and average over training seeds.
 
@@ -1934,7 +1870,74 @@ def stitch_gif(run_dir, fps=2):
         envs.save_gif(frames, os.path.join(run_dir, "graph.gif"), fps)
 
 
-# -- main ------------------------------------------------------------------------------------------------
+# -- probe (ours, not in the paper): what a learned low level learned (python rwm.py probe RUN_DIR) --
+DIRECTIONS = ("ahead", "behind", "right", "left")
+
+
+def direction_of(macro_enc):
+    """(N, 9) MACRO_ENC rows -> (N,) index into DIRECTIONS of the target's bearing in the agent's frame."""
+    fwd, right = macro_enc[:, MACRO_ENC.index("forward")], macro_enc[:, MACRO_ENC.index("right")]
+    side = np.where(right > 0, 2, 3)
+    return np.where(np.abs(fwd) >= np.abs(right), np.where(fwd > 0, 0, 1), side)
+
+
+@torch.no_grad()
+def probe_low_level(learner, rows=16000, T=64):
+    """On the last `rows` replay steps of a LowLevelLearner: how well the latent keeps the macro (mean
+    |error| of its reconstruction per MACRO_ENC entry, beside predicting each entry's mean), how well the
+    reward head predicts the macro reward (correlation), and the actor's mean action probabilities by
+    macro type and target bearing (DIRECTIONS). -> dict."""
+    D, rep, agent = learner.replay.data, learner.replay, learner.agent
+    m = min(rows, rep.size) // T * T
+    if m == 0:
+        raise ValueError(f"the replay holds {rep.size} steps; probing needs rows >= T = {T} of them")
+    idx = ((rep.ptr - m + np.arange(m)) % rep.capacity).reshape(-1, T)  # (S, T) the newest steps, in order
+    feat = []
+    for chunk in np.array_split(idx, max(1, len(idx) // 16)):
+        b = dreamer_lite.to_torch({k: v[chunk][:, :, 0] for k, v in D.items()}, learner.space, agent.device)
+        states, _, _ = agent.wm.rssm.observe(agent.wm.encoder(b["obs"]), b["action"], b["is_first"])
+        feat.append(agent.wm.rssm.feat(states).reshape(T * len(chunk), -1))
+    feat, flat = torch.cat(feat), idx.reshape(-1)  # (S*T, F), (S*T,)
+    enc, r, first = D["obs/macro"][flat, 0].astype(float), D["reward"][flat, 0], D["is_first"][flat, 0] > 0
+    rec = agent.wm.decoder.predict(feat)["macro"].double().cpu().numpy()  # (S*T, 9), as enc
+    r_hat = agent.wm.twohot.mean(agent.wm.reward(feat)).cpu().numpy()  # (S*T,), as r
+    probs = agent.actor.probs(feat).double().cpu().numpy()  # (S*T, A)
+    out = {"rows": len(flat), "macro_error": dict(zip(MACRO_ENC, np.abs(rec - enc).mean(0).round(3).tolist())),
+           "macro_error_of_mean": dict(zip(MACRO_ENC, np.abs(enc - enc.mean(0)).mean(0).round(3).tolist())),
+           "reward_corr": round(float(np.corrcoef(r_hat[~first], r[~first])[0, 1]), 3), "actor": {}}
+    bearing = direction_of(enc)
+    for kind in ("frontier", "digband"):
+        col = MACRO_ENC.index(f"is_{kind}")
+        for d, name in enumerate(DIRECTIONS):
+            sel = (enc[:, col] > 0.5) & (bearing == d)
+            if sel.sum():
+                out["actor"][f"{kind}_{name}"] = {"rows": int(sel.sum()), **dict(zip(
+                    envs.VOXELMINE_ACTIONS, probs[sel].mean(0).round(3).tolist()))}
+    return out
+
+
+def probe_main(argv):
+    p = argparse.ArgumentParser(prog="python rwm.py probe", description="What a run's learned low level "
+                                "learned, on its own replay: the macro's reconstruction error, the reward "
+                                "head's correlation, the actor's action probabilities by target bearing.")
+    p.add_argument("run_dir", help="a run folder of `rwm.py --low-level learned` (reads config.json, checkpoint.pt)")
+    p.add_argument("--rows", type=int, default=16000, help="last replay steps to probe")
+    args = p.parse_args(argv)
+    with open(os.path.join(args.run_dir, "config.json")) as f:
+        cfg = Config(**json.load(f))
+    if cfg.low_level != "learned":
+        p.error(f"{args.run_dir} ran the {cfg.low_level} low level; probe needs --low-level learned")
+    learner = LowLevelLearner(envs.VoxelMineEnv().observation_space, cfg, cfg.seed)
+    learner.load_state_dict(torch.load(os.path.join(args.run_dir, "checkpoint.pt"), weights_only=False)["low"])
+    try:
+        out = probe_low_level(learner, args.rows)
+    except ValueError as e:
+        p.error(str(e))
+    print(json.dumps(out, indent=1))
+    return out
+
+
+# == main ======================================================================================
 def parse_config(argv=None):
     """argparse from the Config fields (one --flag each, help from the field); bad values exit with
     a clear argparse error."""
