@@ -835,6 +835,23 @@ def hl_row(x, prev_action, reward, is_first, is_terminal):
     return row
 
 
+class HighLevelSteps:
+    """The high-level replay (dreamer_lite.Replay, one env) and the step being recorded. add(x_t)
+    stores x_t with a_{t-1} = prev (set it to a_t after the choice) and r_t = reward (the env reward
+    summed over macro t-1, added to by the loop); new_episode() starts with a_0 = 0, is_first."""
+
+    def __init__(self, capacity, rng):
+        self.replay = dreamer_lite.Replay(capacity, 1, rng)
+        self.new_episode()
+
+    def new_episode(self):
+        self.prev, self.reward, self.first = np.zeros(A_DIM, np.float32), 0.0, True
+
+    def add(self, x, terminal=False):
+        self.replay.add(hl_row(x, self.prev, self.reward, self.first, terminal))
+        self.reward, self.first = 0.0, False
+
+
 def to_batch(rows):
     """Replay sample {name: (B, T, ...)} -> tensors as WorldModel.loss reads them."""
     obs = {}
@@ -1411,17 +1428,16 @@ class RWMAgent:
     """Hierarchical RWM agent with envs.evaluate's policy protocol (reset(env, obs), act(obs)).
 
     Every step: fuse the observation (3.1.1). When the current macro-action has ended: build G^t,
-    generate the candidates (3.1.2), let the chooser pick a slot (high level), and hand the macro to
-    the low level (3.2), which returns primitive actions until it reports done. Targets of macros
-    that ended without one primitive action or blocked are taboo for the rest of the episode
+    generate the candidates (3.1.2), let the chooser pick a slot (a high-level step), and hand the
+    macro to the low level (3.2), which returns primitive actions until it reports done. Targets of
+    macros that ended without one primitive action or blocked are taboo for the rest of the episode
     (paper silent; without it a greedy chooser re-picks a dead candidate forever).
     chooser: object with reset() and choose(macros, valid, graph, metrics) -> slot.
     low_level: None (PathExecutor on this agent's constructor) or a factory constructor -> low level.
-    on_choice: None or a callback(record dict) called at every high-level step (for training).
     """
 
-    def __init__(self, chooser, cfg=GraphConfig(), low_level=None, seed=0, on_choice=None):
-        self.cfg, self.chooser, self.on_choice = cfg, chooser, on_choice
+    def __init__(self, chooser, cfg=GraphConfig(), low_level=None, seed=0):
+        self.cfg, self.chooser = cfg, chooser
         self.con = EmbodiedGraphConstructor(cfg, envs.SEMANTIC, hazard_ids=(envs.LAVA,))
         self.low = (low_level or PathExecutor)(self.con)
         self.seed, self.episode = seed, 0
@@ -1435,7 +1451,6 @@ class RWMAgent:
         self.rng = np.random.default_rng((self.seed, self.episode))
         self.episode += 1
         self.macro, self.macro_steps, self.taboo = None, 0, set()
-        self.last = None  # last high-level record: graph, macros, valid, slot, metrics
 
     def high_level_obs(self, obs):
         """G^t, its candidates (3.1.2), the valid mask (minus taboo) and the graph metrics of the
@@ -1447,49 +1462,65 @@ class RWMAgent:
                                 float(obs["position"][1]) / self.H, float(obs["health"][0]) / 10.0)
         return graph, macros, valid, metrics
 
+    def act(self, obs):
+        """The primitive action for obs (envs.evaluate's protocol), high-level steps taken inside."""
+        for _ in self.steps(obs):
+            pass
+        return self.action
+
+    def steps(self, obs):
+        """One env step as a generator: fuse obs (3.1.1); whenever no macro-action runs, take a
+        high-level step (G^t -> candidates -> slot) and yield its record {graph, macros, valid, slot,
+        metrics}, so that a training loop stores and learns from it before the low level acts on the
+        macro. The primitive action to take is left in self.action."""
+        self.con.fuse(obs["voxels"], obs["position"])  # 3.1.1 history fusion, every step
+        for _ in range(4):  # a macro may end at once; then choose again (a few times at most)
+            if self.macro is None:
+                rec = self._choose(obs)
+                if rec is None:
+                    break
+                yield rec
+                self.macro, self.macro_steps = macro_of(rec["macros"], rec["slot"]), 0
+                self.d_start = macro_distance(self.macro, obs["position"])
+            a, done = self.low.act(obs, self.macro)
+            if not done:
+                self.macro_steps += 1
+                self.stats[f"{self._kind()}_action_{envs.VOXELMINE_ACTIONS[int(a)]}"] += 1
+                self.action = int(a)
+                return
+            self._end_macro(obs)
+        self.stats["fallback"] += 1  # no usable candidate: one random move/turn/dig, then try again
+        self.action = int(self.rng.choice([envs.A_FORWARD, envs.A_LEFT, envs.A_RIGHT, envs.A_DIG_F,
+                                           envs.A_DIG_FH, envs.A_UP]))
+
     def _choose(self, obs):
-        """High-level step: G^t -> candidates -> slot. Returns the Macro, or None if no candidate."""
+        """High-level step: G^t -> candidates -> slot. Returns its record, or None if no candidate."""
         graph, macros, valid, metrics = self.high_level_obs(obs)
         if not valid.any():
             return None
         slot = self.chooser.choose(macros, valid, graph, metrics)
         self.stats[f"chose_{('frontier', 'digband')[macros.type[slot] - 1]}_{BANDS[macros.band[slot]]}"] += 1
-        self.last = {"graph": graph, "macros": macros, "valid": valid, "slot": slot, "metrics": metrics}
-        if self.on_choice is not None:
-            self.on_choice(self.last)
-        return macro_of(macros, slot)
+        return {"graph": graph, "macros": macros, "valid": valid, "slot": slot, "metrics": metrics}
 
-    def act(self, obs):
-        self.con.fuse(obs["voxels"], obs["position"])  # 3.1.1 history fusion, every step
-        for _ in range(4):  # a macro may end at once; then choose again (a few times at most)
-            if self.macro is None:
-                self.macro, self.macro_steps = self._choose(obs), 0
-                if self.macro is None:
-                    break
-                self.d_start = macro_distance(self.macro, obs["position"])
-            a, done = self.low.act(obs, self.macro)
-            kind = ("frontier", "digband")[self.macro.type - 1]  # per macro type: count, completed, steps,
-            if not done:                                         # cells gained, primitive actions
-                self.macro_steps += 1
-                self.stats[f"{kind}_action_{envs.VOXELMINE_ACTIONS[int(a)]}"] += 1
-                return int(a)
-            outcome = getattr(self.low, "outcome", "done")
-            self.stats[outcome] += 1
-            self.stats[f"{kind}_macros"] += 1
-            self.stats[f"{kind}_completed"] += outcome in ("arrived", "dug")
-            self.stats[f"{kind}_steps"] += self.macro_steps
-            self.stats[f"{kind}_gained"] += self.d_start - macro_distance(self.macro, obs["position"])
-            if self.macro_steps == 0 or outcome in ("blocked", "unsafe"):
-                self.taboo.add(self.macro.target)
-            self.macro = None
-        self.stats["fallback"] += 1  # no usable candidate: one random move/turn/dig, then try again
-        return int(self.rng.choice([envs.A_FORWARD, envs.A_LEFT, envs.A_RIGHT, envs.A_DIG_F, envs.A_DIG_FH,
-                                    envs.A_UP]))
+    def _kind(self):
+        return ("frontier", "digband")[self.macro.type - 1]
+
+    def _end_macro(self, obs):
+        """Count how the macro ended (per type: count, completed, steps, cells gained); make its
+        target taboo if it ended at once or blocked."""
+        outcome, kind = getattr(self.low, "outcome", "done"), self._kind()
+        self.stats[outcome] += 1
+        self.stats[f"{kind}_macros"] += 1
+        self.stats[f"{kind}_completed"] += outcome in ("arrived", "dug")
+        self.stats[f"{kind}_steps"] += self.macro_steps
+        self.stats[f"{kind}_gained"] += self.d_start - macro_distance(self.macro, obs["position"])
+        if self.macro_steps == 0 or outcome in ("blocked", "unsafe"):
+            self.taboo.add(self.macro.target)
+        self.macro = None
 
     def observe(self, obs, reward, terminated, truncated):
         """The env's answer to the last action (training loop only), for a low level that learns
-        from it (one with an observe method, e.g. LearnedLowLevel); the high level's own data is
-        recorded by on_choice."""
+        from it (one with an observe method, e.g. LearnedLowLevel)."""
         if hasattr(self.low, "observe"):
             self.low.observe(obs, reward, terminated, truncated)
 
@@ -1554,130 +1585,139 @@ def train(cfg):
     evaluate. Writes config.json, metrics.csv (one row per episode), checkpoint.pt, graph figures
     and eval.json into the run folder; returns the summary dict."""
     validate(cfg)
-    low = "_learnedlow" if cfg.low_level == "learned" else ""
-    run_dir = os.path.join(cfg.out, cfg.name or f"{cfg.task}_{cfg.chooser}{low}_s{cfg.seed}")
-    ckpt, csv_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
-    os.makedirs(run_dir, exist_ok=True)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    gcfg = GraphConfig(frontier=cfg.frontier)
-    hl = HighLevel(cfg, 2 * gcfg.H_b * gcfg.K)
-    opts = make_optimisers(hl, cfg)
-    replay = dreamer_lite.Replay(cfg.replay_size, 1, rng)
-    env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps)
-    learner = LowLevelLearner(env.observation_space, cfg, cfg.seed) if cfg.low_level == "learned" else None
-    n = {"episode": 0, "env_step": 0, "hl_step": 0, "updates": 0, "wall": 0.0}
-    if cfg.resume:
-        if not os.path.exists(ckpt):
-            raise FileNotFoundError(f"--resume: no checkpoint at {ckpt}")
-        ck = torch.load(ckpt, weights_only=False)
-        hl.load_state_dict(ck["hl"])
-        for k, o in opts.items():
-            o.load_state_dict(ck["opt_" + k])
-        replay.load_state_dict(ck["replay"])
-        rng.bit_generator.state, n = ck["np_rng"], ck["counters"]
-        if learner is not None:
-            learner.load_state_dict(ck["low"])
-        torch.set_rng_state(ck["torch_rng"])
-        with open(csv_path, newline="") as f:  # drop rows logged after the checkpoint
-            rows = [r for r in csv.reader(f)]
-        rows = rows[:1] + [r for r in rows[1:] if int(r[0]) <= n["episode"]]
-    else:
-        rows = [list(METRIC_FIELDS)]
-    with open(csv_path, "w", newline="") as f:
-        csv.writer(f).writerows(rows)
-    with open(os.path.join(run_dir, "config_resume.json" if cfg.resume else "config.json"), "w") as f:
-        json.dump(dataclasses.asdict(cfg), f, indent=2)  # a resume keeps the first run's config.json
-
+    run = Run(cfg)
+    hl, opts, hls, env, learner, n = run.hl, run.opts, run.hls, run.env, run.learner, run.n
     learn = cfg.chooser == "learned"
     chooser = make_chooser(cfg.chooser, hl, cfg.seed)
     chooser.k = n["episode"]  # uniform: episode k draws from (seed, k), also after a resume
-    pend = {"prev": np.zeros(A_DIM, np.float32), "reward": 0.0, "first": True}
-    losses = []
-
-    def add_row(x, terminal=False):
-        replay.add(hl_row(x, pend["prev"], pend["reward"], pend["first"], terminal))
-        pend.update(reward=0.0, first=False)
-
-    def on_choice(rec):  # one high-level step: store it, train, draw the graph now and then
-        add_row(graph_obs(rec["graph"], rec["macros"], rec["valid"], rec["metrics"]))
-        pend["prev"] = dreamer_lite.symlog(torch.as_tensor(rec["macros"].attrs[rec["slot"]])).numpy()
-        n["hl_step"] += 1
-        if learn and replay.size >= cfg.prefill and n["hl_step"] % cfg.train_every == 0:
-            losses.append(update(hl, opts, to_batch(replay.sample(cfg.batch_size, cfg.seq_len)), cfg))
-            n["updates"] += 1
-        if cfg.fig_every and n["hl_step"] % cfg.fig_every == 0:
-            plot_graph(agent.con, rec["graph"], rec["macros"], rec["slot"],
-                       os.path.join(run_dir, f"graph_{n['hl_step']:05d}.png"),
-                       f"episode {n['episode']}, high-level step {n['hl_step']}")
-
-    agent = RWMAgent(chooser, gcfg, low_level=low_level(cfg, learner, learn=True), seed=cfg.seed,
-                     on_choice=on_choice)
-
-    def checkpoint():
-        opt_states = {"opt_" + k: o.state_dict() for k, o in opts.items()}
-        dreamer_lite.save_checkpoint(ckpt, {"hl": hl.state_dict(), **opt_states,
-                               "replay": replay.state_dict(), "np_rng": rng.bit_generator.state,
-                               "torch_rng": torch.get_rng_state(), "counters": dict(n),
-                               "config": dataclasses.asdict(cfg),
-                               **({"low": learner.state_dict()} if learner is not None else {})})
-
-    bar = None if cfg.quiet else tqdm.tqdm(total=cfg.steps, initial=min(n["env_step"], cfg.steps),
-                                           unit="step")
+    agent = RWMAgent(chooser, run.gcfg, low_level=low_level(cfg, learner, learn=True), seed=cfg.seed)
+    bar = None if cfg.quiet else tqdm.tqdm(total=cfg.steps, initial=min(n["env_step"], cfg.steps), unit="step")
     t0 = time.time() - n["wall"]
     try:
         while n["env_step"] < cfg.steps:
-            t_ep, s0 = time.time(), n["env_step"]
-            done0 = macro_counts(agent.stats)
+            t_ep, s0, done0 = time.time(), n["env_step"], macro_counts(agent.stats)
             obs, _ = env.reset(seed=envs.train_world(cfg.seed, n["episode"]))  # never an eval world
             agent.episode = n["episode"]
             agent.reset(env.unwrapped, obs)
-            pend.update(prev=np.zeros(A_DIM, np.float32), reward=0.0, first=True)
-            ret, done = 0.0, False
+            hls.new_episode()
+            ret, done, losses = 0.0, False, []
             while not done:
-                obs, r, term, trunc, info = env.step(agent.act(obs))
+                for rec in agent.steps(obs):  # each macro-action chosen now is a high-level step t:
+                    hls.add(graph_obs(rec["graph"], rec["macros"], rec["valid"], rec["metrics"]))  # x_t, a_{t-1}, r_t
+                    hls.prev = dreamer_lite.symlog(torch.as_tensor(rec["macros"].attrs[rec["slot"]])).numpy()  # a_t
+                    n["hl_step"] += 1
+                    if learn and hls.replay.size >= cfg.prefill and n["hl_step"] % cfg.train_every == 0:
+                        batch = to_batch(hls.replay.sample(cfg.batch_size, cfg.seq_len))
+                        losses.append(update(hl, opts, batch, cfg))  # Eq. 2-5, then actor-critic in imagination
+                        n["updates"] += 1
+                    if cfg.fig_every and n["hl_step"] % cfg.fig_every == 0:
+                        run.figure(agent.con, rec)
+                obs, r, term, trunc, info = env.step(agent.action)  # the low level's primitive action
                 agent.observe(obs, r, term, trunc)  # a learned low level stores and trains on it
-                pend["reward"] += r
+                hls.reward += r  # r_{t+1} sums the env reward over the running macro
                 ret, n["env_step"], done = ret + r, n["env_step"] + 1, term or trunc
                 if bar is not None:
                     bar.update(1)
             if term:  # the terminal high-level step: the last macro's reward, c_t = 0
                 agent.con.fuse(obs["voxels"], obs["position"])
-                add_row(graph_obs(*agent.high_level_obs(obs)), terminal=True)
+                hls.add(graph_obs(*agent.high_level_obs(obs)), terminal=True)
             n["episode"] += 1
             n["wall"] = time.time() - t0
-            mean = {k: float(np.mean([l[k] for l in losses])) for k in losses[0]} if losses else {}
-            losses.clear()
-            if learner is not None:
-                ll = learner.losses
-                mean.update({f"ll_{k}": float(np.mean([l[k] for l in ll])) for k in ("wm", "actor", "ret")}
-                            if ll else {}, ll_updates=learner.updates)
-                ll.clear()
-            row = {**n, **mean, "return": ret, "length": info["steps"], "died": int(info["died"]),
-                   "materials": len(info["collected_at"]), "success": int(info["success"]),
-                   **dict(zip(("macros", "completed"), np.subtract(macro_counts(agent.stats), done0))),
-                   "sps": (n["env_step"] - s0) / max(time.time() - t_ep, 1e-9)}
-            with open(csv_path, "a", newline="") as f:
-                csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row.get(k), float) else row.get(k, "")
-                                        for k in METRIC_FIELDS])
+            row = run.log_episode(ret, info, losses, np.subtract(macro_counts(agent.stats), done0),
+                                  (n["env_step"] - s0) / max(time.time() - t_ep, 1e-9))
             if bar is not None:
-                bar.set_postfix(ep=n["episode"], ret=f"{ret:.0f}", wm=f"{mean.get('wm', float('nan')):.2f}")
+                bar.set_postfix(ep=n["episode"], ret=f"{ret:.0f}", wm=f"{row.get('wm', float('nan')):.2f}")
             if n["episode"] % cfg.ckpt_every == 0:
-                checkpoint()
+                run.checkpoint()
     except FloatingPointError as e:
         raise FloatingPointError(f"NaN/inf at env step {n['env_step']}, update {n['updates']}: {e}; "
-                                 f"last good checkpoint kept at {ckpt}") from None
+                                 f"last good checkpoint kept at {run.ckpt}") from None
     finally:
         if bar is not None:
             bar.close()
         env.close()
-    checkpoint()
+    run.checkpoint()
     if cfg.gif:
-        stitch_gif(run_dir)
-    summary = {"run_dir": run_dir, **n}
+        stitch_gif(run.dir)
+    summary = {"run_dir": run.dir, **n}
     if cfg.eval_episodes:
-        summary["eval"] = evaluate_run(cfg, hl, run_dir, n["env_step"], learner)
+        summary["eval"] = evaluate_run(cfg, hl, run.dir, n["env_step"], learner)
     return summary
+
+
+class Run:
+    """A training run's state and files: the high level (HighLevel, optimisers, HighLevelSteps), the
+    env, a learned low level's LowLevelLearner (or None), the counters n, and the run folder with
+    its config.json, metrics.csv, checkpoint.pt (resumed from with cfg.resume) and figures."""
+
+    def __init__(self, cfg):
+        self.cfg, low = cfg, "_learnedlow" if cfg.low_level == "learned" else ""
+        self.dir = os.path.join(cfg.out, cfg.name or f"{cfg.task}_{cfg.chooser}{low}_s{cfg.seed}")
+        self.ckpt, self.csv = os.path.join(self.dir, "checkpoint.pt"), os.path.join(self.dir, "metrics.csv")
+        os.makedirs(self.dir, exist_ok=True)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.gcfg = GraphConfig(frontier=cfg.frontier)
+        self.hl = HighLevel(cfg, 2 * self.gcfg.H_b * self.gcfg.K)
+        self.opts = make_optimisers(self.hl, cfg)
+        self.hls = HighLevelSteps(cfg.replay_size, self.rng)
+        self.env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps)
+        self.learner = (LowLevelLearner(self.env.observation_space, cfg, cfg.seed)
+                        if cfg.low_level == "learned" else None)
+        self.n = {"episode": 0, "env_step": 0, "hl_step": 0, "updates": 0, "wall": 0.0}
+        rows = self._resume() if cfg.resume else [list(METRIC_FIELDS)]
+        with open(self.csv, "w", newline="") as f:
+            csv.writer(f).writerows(rows)
+        with open(os.path.join(self.dir, "config_resume.json" if cfg.resume else "config.json"), "w") as f:
+            json.dump(dataclasses.asdict(cfg), f, indent=2)  # a resume keeps the first run's config.json
+
+    def _resume(self):
+        """Load checkpoint.pt; returns the metrics.csv rows up to its episode."""
+        if not os.path.exists(self.ckpt):
+            raise FileNotFoundError(f"--resume: no checkpoint at {self.ckpt}")
+        ck = torch.load(self.ckpt, weights_only=False)
+        self.hl.load_state_dict(ck["hl"])
+        for k, o in self.opts.items():
+            o.load_state_dict(ck["opt_" + k])
+        self.hls.replay.load_state_dict(ck["replay"])
+        self.rng.bit_generator.state, self.n = ck["np_rng"], ck["counters"]
+        if self.learner is not None:
+            self.learner.load_state_dict(ck["low"])
+        torch.set_rng_state(ck["torch_rng"])
+        with open(self.csv, newline="") as f:  # drop rows logged after the checkpoint
+            rows = list(csv.reader(f))
+        return rows[:1] + [r for r in rows[1:] if int(r[0]) <= self.n["episode"]]
+
+    def checkpoint(self):
+        opt_states = {"opt_" + k: o.state_dict() for k, o in self.opts.items()}
+        low = {"low": self.learner.state_dict()} if self.learner is not None else {}
+        dreamer_lite.save_checkpoint(self.ckpt, {
+            "hl": self.hl.state_dict(), **opt_states, "replay": self.hls.replay.state_dict(),
+            "np_rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+            "counters": dict(self.n), "config": dataclasses.asdict(self.cfg), **low})
+
+    def log_episode(self, ret, info, losses, macros, sps):
+        """Append one metrics.csv row: counters, the episode, mean losses of its updates (high level,
+        and ll_* of a learned low level), macros (ended, completed) in it. Returns the row."""
+        mean = {k: float(np.mean([l[k] for l in losses])) for k in losses[0]} if losses else {}
+        if self.learner is not None:
+            ll = self.learner.losses
+            mean.update({f"ll_{k}": float(np.mean([l[k] for l in ll])) for k in ("wm", "actor", "ret")}
+                        if ll else {}, ll_updates=self.learner.updates)
+            ll.clear()
+        row = {**self.n, **mean, "return": ret, "length": info["steps"], "died": int(info["died"]),
+               "materials": len(info["collected_at"]), "success": int(info["success"]),
+               "macros": macros[0], "completed": macros[1], "sps": sps}
+        with open(self.csv, "a", newline="") as f:
+            csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row.get(k), float) else row.get(k, "")
+                                    for k in METRIC_FIELDS])
+        return row
+
+    def figure(self, con, rec):
+        """graph_XXXXX.png of this high-level step (plot_graph)."""
+        n = self.n
+        plot_graph(con, rec["graph"], rec["macros"], rec["slot"], os.path.join(self.dir, f"graph_{n['hl_step']:05d}.png"),
+                   f"episode {n['episode']}, high-level step {n['hl_step']}")
 
 
 # == evaluation (Table 1: SR / SL / SVR) ========================================================

@@ -143,12 +143,13 @@ def test_digband_below_digs_down_and_above_climbs(band):
 def real_candidates(steps=40):
     """Graph, candidates and metrics after a short greedy walk on a real VoxelMine world."""
     recs = []
-    agent = rwm.RWMAgent(rwm.GreedyChooser(), on_choice=recs.append)
+    agent = rwm.RWMAgent(rwm.GreedyChooser())
     env = envs.VoxelMineEnv(task="diamond")
     obs, _ = env.reset(seed=3)
     agent.reset(env, obs)
     for _ in range(steps):
-        obs, *_ = env.step(agent.act(obs))
+        recs.extend(agent.steps(obs))  # the high-level steps of this env step
+        obs, *_ = env.step(agent.action)
     return recs
 
 
