@@ -932,16 +932,6 @@ def semantic_class(block_ids):
     return SEMANTIC[np.asarray(block_ids)]
 
 
-def semantic_masks(block_ids):
-    """The paper's masks (Section 3.1.1) for an array of block ids: dict of bool arrays
-    air, liq, dig, unb, solid (= dig | unb) and unknown, each of the input's shape."""
-    sem = SEMANTIC[np.asarray(block_ids)]
-    m = {"air": sem == SEM_AIR, "liq": sem == SEM_LIQUID, "dig": sem == SEM_DIGGABLE,
-         "unb": sem == SEM_UNBREAKABLE, "unknown": sem == SEM_UNKNOWN}
-    m["solid"] = m["dig"] | m["unb"]
-    return m
-
-
 VOXELMINE_TASKS = ("stone", "iron", "gold", "diamond")
 LADDER = (STONE, IRON, GOLD, DIAMOND)                  # +1 reward the first time each is collected
 INVENTORY_ITEMS = (DIRT, STONE, IRON, GOLD, DIAMOND)   # obs["inventory"][i] counts this block
@@ -1751,6 +1741,32 @@ class RandomMiner:
         return int(self.rng.integers(self.n))
 
 
+# -- moves of the scripted agents (ScriptedMiner below, rwm.PathExecutor) ----------------------------
+def tunnel_step(head_solid, head_safe, feet_solid, feet_safe, can_step):
+    """One action of a 2-high tunnel into the cells ahead: dig the head block, then the feet block,
+    then step forward. *_solid: that block is solid; *_safe: it may be dug (the caller's safety
+    rule); can_step: the step forward is safe. -> A_DIG_FH, A_DIG_F, A_FORWARD or None (blocked)."""
+    if head_solid:
+        return A_DIG_FH if head_safe else None
+    if feet_solid:
+        return A_DIG_F if feet_safe else None
+    return A_FORWARD if can_step else None
+
+
+def climb_step(above_solid, above_safe, can_pillar):
+    """One action up a vertical shaft: dig the block above the head (if above_safe), else pillar up
+    (can_pillar: a block in the inventory and room above). -> A_DIG_UP, A_UP or None (blocked)."""
+    if above_solid:
+        return A_DIG_UP if above_safe else None
+    return A_UP if can_pillar else None
+
+
+def plug_lava(lava_ahead, inventory):
+    """The lava escape's first move: lava flowing in from the cell in front at feet level is plugged
+    with a dirt or stone block from the inventory. -> A_PLACE or None (then flee)."""
+    return A_PLACE if lava_ahead and inventory[0] + inventory[1] > 0 else None
+
+
 class ScriptedMiner:
     """A hand-written reference miner that uses only the observations (the upper-bound row).
 
@@ -1844,17 +1860,19 @@ class ScriptedMiner:
         a, b = self.get(fx, y + 1, fz), self.get(fx, y, fz)
         if a == LAVA or b == LAVA:
             return None
-        if self.solid(a):
-            return None if a == BEDROCK or self.lava_adj(fx, y + 1, fz) else A_DIG_FH
-        if self.solid(b):
-            return None if b == BEDROCK or self.lava_adj(fx, y, fz) else A_DIG_F
-        for k in range(1, 6):  # the drop ahead: floor must be known, no lava, <= 3
-            c = self.get(fx, y - k, fz)
+        return tunnel_step(self.solid(a), a != BEDROCK and not self.lava_adj(fx, y + 1, fz),
+                           self.solid(b), b != BEDROCK and not self.lava_adj(fx, y, fz), self._safe_drop(fx, y, fz))
+
+    def _safe_drop(self, x, y, z):
+        """Stepping onto column (x, z) from feet height y is safe: the floor below is known, no
+        lava, at most SAFE_FALL blocks down."""
+        for k in range(1, 6):
+            c = self.get(x, y - k, z)
             if c == LAVA or c == UNKNOWN or (k > SAFE_FALL and not IS_SOLID[c]):
-                return None
+                return False
             if IS_SOLID[c]:
                 break
-        return A_FORWARD
+        return True
 
     def dig_down(self):
         x, y, z = self.p
@@ -1868,9 +1886,7 @@ class ScriptedMiner:
         b = self.get(x, y + 2, z)
         if y + 2 >= self.H - 1 or b == LAVA:
             return None
-        if self.solid(b):
-            return None if b == BEDROCK or self.lava_adj(x, y + 2, z) else A_DIG_UP
-        return A_UP if self.inv[0] + self.inv[1] > 0 else None
+        return climb_step(self.solid(b), b != BEDROCK and not self.lava_adj(x, y + 2, z), self.inv[0] + self.inv[1] > 0)
 
     def stair_down(self, fdir):
         if self.need_down:
@@ -1973,11 +1989,11 @@ class ScriptedMiner:
     def _decide(self):
         x, y, z = self.p
         g = self.get
-        # 1. flowing lava next to us: plug or flee
         dx, dz = FACING_DIRS[self.f]
-        if g(x + dx, y, z + dz) == LAVA and self.inv[0] + self.inv[1] > 0:
-            return A_PLACE
-        for fd, (ddx, ddz) in enumerate(FACING_DIRS):
+        a = plug_lava(g(x + dx, y, z + dz) == LAVA, self.inv)  # 1. flowing lava next to us: plug ...
+        if a is not None:
+            return a
+        for fd, (ddx, ddz) in enumerate(FACING_DIRS):  # ... or flee the other way
             if LAVA in (g(x + ddx, y, z + ddz), g(x + ddx, y + 1, z + ddz)):
                 self.flee, self.flee_dir = 4, (fd + 2) % 4
         if g(x, y + 2, z) == LAVA and not self.flee:

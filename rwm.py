@@ -1253,20 +1253,37 @@ class PathExecutor:
             return None
         self.flee -= 1
         dx, dz = envs.FACING_DIRS[self.f]
-        if self._at(self.lava, p + (dx, 0, dz)) and self.inv[0] + self.inv[1] > 0:
-            return envs.A_PLACE
+        a = envs.plug_lava(self._at(self.lava, p + (dx, 0, dz)), self.inv)
+        if a is not None:
+            return a
         hot = self.lava
         for _ in range(3):
             hot = n6(hot)
         self.field = None  # the macro's path is replanned after the escape
         return self._next_move(path_field(self.walk & ~hot, self.walk, self.clear, p, 16), self.o)
 
+    # -- primitive moves (each an action, or None when blocked or unsafe) ---------------------------
+    def _dig_down(self):
+        return envs.A_DIG_DOWN if self._floor_ok() else None
+
+    def _climb(self):
+        """One action up a vertical shaft (envs.climb_step): dig above the head, else pillar up."""
+        above = self.c + (0, 2, 0)
+        return envs.climb_step(self._at(self.m["solid"], above), self._diggable(above),
+                               self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above))
+
+    def _tunnel_ahead(self, fwd, can_step):
+        """One action of a 2-high tunnel into ROI cell fwd (envs.tunnel_step): dig head, feet, step."""
+        head = fwd + (0, 1, 0)
+        return envs.tunnel_step(self._at(self.m["solid"], head), self._diggable(head),
+                                self._at(self.m["solid"], fwd), self._diggable(fwd), can_step)
+
     def _dig_at(self, roi):
         """Primitive action that digs ROI cell roi from the agent's cell, turning first."""
         d = roi - self.c
         if d[0] == 0 and d[2] == 0:
             if d[1] == -1:
-                return envs.A_DIG_DOWN if self._floor_ok() else None
+                return self._dig_down()
             return envs.A_DIG_UP if d[1] == 2 else None
         fdir = envs.FACING_DIRS.index((int(d[0]), int(d[2])))
         if self.f != fdir:
@@ -1276,84 +1293,82 @@ class PathExecutor:
     def _tunnel_toward(self, t):
         """One action of a direct tunnel to ROI cell t (like envs.ScriptedMiner's approach):
         along the longer horizontal axis first (2-high), then down (dig the floor) or up (climb)."""
-        d, p = t - self.c, self.c
+        d = t - self.c
         if d[0] == 0 and d[2] == 0:
-            if d[1] < 0:
-                return envs.A_DIG_DOWN if self._floor_ok() else None
-            above = p + (0, 2, 0)
-            if self._at(self.m["solid"], above):
-                return envs.A_DIG_UP if self._diggable(above) else None
-            return envs.A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
+            return self._dig_down() if d[1] < 0 else self._climb()
         step = (int(np.sign(d[0])), 0) if abs(d[0]) >= abs(d[2]) else (0, int(np.sign(d[2])))
         fdir = envs.FACING_DIRS.index(step)
         if self.f != fdir:
             return self._turn(fdir)
-        fwd = p + np.array((step[0], 0, step[1]))
-        for cell in (fwd + (0, 1, 0), fwd):  # head block, then feet block
-            if self._at(self.m["solid"], cell):
-                return (envs.A_DIG_FH if cell[1] > p[1] else envs.A_DIG_F) if self._diggable(cell) else None
-        return envs.A_FORWARD if self._at(self.walk, fwd) else None
+        fwd = self.c + np.array((step[0], 0, step[1]))
+        return self._tunnel_ahead(fwd, self._at(self.walk, fwd))
 
     def _stair_action(self):
         """One action of the staircase in the goal band's direction (facing direction), or None
         when blocked. A stair step ends with a forward move (a rise when climbing); self.stairs
         counts them."""
-        p, (dx, dz) = self.c, envs.FACING_DIRS[self.f]
-        fwd = p + np.array((dx, 0, dz))
-        below, above = p + (0, -1, 0), p + (0, 2, 0)
-        band = self.goal.band
-        if band == 0 and not self.lowered:  # staircase down: dig the floor first
-            return envs.A_DIG_DOWN if self._floor_ok() else None
-        if band == 2:  # climb: clear above the head, pillar up (a vertical shaft)
-            if self._at(self.m["solid"], above):
-                return envs.A_DIG_UP if self._diggable(above) else None
-            return envs.A_UP if self.inv[0] + self.inv[1] > 0 and self._at(self.m["air"], above) else None
-        for cell in (fwd + (0, 1, 0), fwd):  # 2-high tunnel: head block, then feet block
-            if self._at(self.m["solid"], cell):
-                return (envs.A_DIG_FH if cell[1] > p[1] else envs.A_DIG_F) if self._diggable(cell) else None
-        if self._at(self.walk, fwd) and not self._at(self.lava, fwd + (0, -1, 0)):
-            return envs.A_FORWARD
-        return None
+        if self.goal.band == 0 and not self.lowered:  # staircase down: dig the floor first
+            return self._dig_down()
+        if self.goal.band == 2:  # climb: clear above the head, pillar up (a vertical shaft)
+            return self._climb()
+        dx, dz = envs.FACING_DIRS[self.f]
+        fwd = self.c + np.array((dx, 0, dz))
+        return self._tunnel_ahead(fwd, self._at(self.walk, fwd) and not self._at(self.lava, fwd + (0, -1, 0)))
 
+    # -- one step of a macro: budget, lava escape, ore reflex, then walk or dig -------------------------
     def act(self, obs, macro):
         """(action, done) for this step of `macro` (see the interface above)."""
         self._views(obs)
         if macro is not self.macro:
             self._start(macro)
-        pos = np.asarray(obs["position"], np.int64)
         self.steps += 1
         if self.steps > self.budget:
             return self._end("budget")
-        a = self._escape()
+        a = self._escape()  # lava flowing in: plug it or flee
         if a is not None:
             return a, False
+        self._ore_reflex()  # a known wanted ore nearby becomes the goal
+        t = np.asarray(self.goal.target) - self.o  # the goal's ROI cell
+        if self.goal.type == FRONTIER:
+            return self._walk_to(t)
+        return self._dig_block(t, np.asarray(obs["position"], np.int64))
+
+    def _ore_reflex(self):
+        """Hand-written, not the paper's (--no-ore-reflex: off): dig out a known wanted ore first."""
         if self.ore_reflex and self.goal.type != ORE:
             ore = self._visible_ore()
             if ore is not None:
                 self._set_goal(Macro(ORE, ore, 1))
                 self.phase = "walk"
-        t = np.asarray(self.goal.target) - self.o
-        if self.goal.type == FRONTIER:
-            if (t == self.c).all():
-                return self._end("arrived")
-            a = self._walk_action()
-            return (a, False) if a is not None else self._end("blocked")
+
+    def _walk_to(self, t):
+        """Frontier macro: one move down the BFS path to ROI cell t; done on arrival."""
+        if (t == self.c).all():
+            return self._end("arrived")
+        a = self._walk_action()
+        return (a, False) if a is not None else self._end("blocked")
+
+    def _dig_block(self, t, pos):
+        """Digband / ore macro: get next to the target block t (walk; tunnel to an ore), dig it, then
+        (digband) dig on in its band's direction. pos (3,) world feet cell."""
         solid, rel = self._at(self.m["solid"], t), tuple(int(v) for v in t - self.c)
-        if self.phase == "walk" and not solid:
-            return self._end("dug")  # digband / ore already gone
-        if solid and (self.phase == "walk" or rel not in DIG_REACH):  # get next to the block
-            if not self._diggable(t):
-                return self._ore_failed() or self._end("unsafe")
-            if rel not in DIG_REACH:
-                a = self._walk_action()
-                if a is None and self.goal.type == ORE:  # no walk there: tunnel to it
-                    a = self._tunnel_toward(t)
-                return (a, False) if a is not None else (self._ore_failed() or self._end("blocked"))
+        if not solid:  # the block is open: gone before we came (walk phase), or dug by us
+            return self._end("dug") if self.phase == "walk" else self._dig_on(pos)
+        if not self._diggable(t):
+            return self._fail("unsafe")
+        if rel not in DIG_REACH:  # get next to the block
+            a = self._walk_action()
+            if a is None and self.goal.type == ORE:  # no walk there: tunnel to it
+                a = self._tunnel_toward(t)
+            return (a, False) if a is not None else self._fail("blocked")
+        if self.phase == "walk":
             self.phase = "dig"
             self._new_stair(pos)  # digging a floor target counts as the first stair step's drop
-        if solid:  # dig the target block itself
-            a = self._dig_at(t) if self._diggable(t) else None
-            return (a, False) if a is not None else (self._ore_failed() or self._end("unsafe"))
+        a = self._dig_at(t)
+        return (a, False) if a is not None else self._fail("unsafe")
+
+    def _dig_on(self, pos):
+        """After the target block: dig_len stair steps on in the band's direction (an ore: done)."""
         if self.goal.type == ORE or self.stairs >= self.dig_len:
             return self._end("dug")
         if self.pos_stair is None:
@@ -1375,11 +1390,11 @@ class PathExecutor:
         self.outcome, self.macro, self.pos_stair = why, None, None
         return None, True
 
-    def _ore_failed(self):
-        """An ore goal that cannot be dug is remembered (not retried); returns None."""
+    def _fail(self, why):
+        """End the macro as blocked / unsafe; an ore goal that failed is not retried."""
         if self.goal.type == ORE:
             self.bad_ores.add(self.goal.target)
-        return None
+        return self._end(why)
 
     def _visible_ore(self):
         """World cell of the nearest known wanted ore within ore_reach, or None."""

@@ -67,9 +67,7 @@ def test_semantic_classes():
     assert [envs.SEM_NAMES[s] for s in sem] == [
         "air", "liquid", "liquid", "diggable", "diggable", "diggable", "diggable", "diggable",
         "diggable", "unbreakable", "unknown"]
-    m = envs.semantic_masks(np.array([[AIR, LAVA], [STONE, BEDROCK]]))
-    assert m["solid"].tolist() == [[False, False], [True, True]]
-    assert m["liq"].tolist() == [[False, True], [False, False]]
+    assert envs.IS_SOLID[[AIR, LAVA, STONE, BEDROCK]].tolist() == [False, False, True, True]
 
 
 def test_same_seed_same_trajectory():
