@@ -71,60 +71,52 @@ def _arg(default, help):
 @dataclasses.dataclass
 class Config:
     """Run config of `python rwm.py` (one --flag per field; GraphConfig keeps its defaults)."""
-    task: str = _arg("diamond", "VoxelMine task: stone, iron, gold or diamond")
-    chooser: str = _arg("learned", "high level: learned (world model + actor-critic), uniform or greedy")
+    task: str = _arg("diamond", "VoxelMine task: stone, iron, gold or diamond (Table 1's rows)")
+    chooser: str = _arg("learned", "high level: learned (world model Eq. 2-5 + actor-critic over the "
+                        "candidates of 3.1.2); ablations: uniform or greedy (highest s_n, Eq. 11)")
     steps: int = _arg(30_000, "env steps of acting (and training, for --chooser learned); 0: evaluate only")
     max_steps: int = _arg(3000, "env steps per episode (the time budget of Table 1)")
     seed: int = _arg(0, "seeds numpy, torch and the training episodes")
-    eval_episodes: int = _arg(200, "evaluation episodes after the run (worlds eval_seed ..); 0: none")
+    eval_episodes: int = _arg(200, "Table 1 evaluation episodes after the run (worlds eval_seed ..); 0: none")
     eval_seed: int = _arg(envs.EVAL_WORLDS_START, "first evaluation world (>= 900,000: training worlds "
                           "are 0..899,999, 900,000.. tune, 1,000,000.. evaluate)")
     frontier: str = _arg("unknown", "Eq. 8 frontier: unknown (S_t next to never-seen cells) or printed "
                          "(N_6(solid) & S_t, as printed: all of S_t)")
-    ore_reflex: bool = _arg(True, "executor digs out known wanted ore within 8 cells first (hand-written, "
-                            "not the paper's)")
-    lava_rule: bool = _arg(True, "executor never digs the floor down to the known lava level "
+    ore_reflex: bool = _arg(True, "scripted low level digs out known wanted ore within 8 cells first "
+                            "(hand-written, not the paper's)")
+    lava_rule: bool = _arg(True, "scripted low level never digs the floor down to the known lava level "
                            "(hand-written, not the paper's)")
-    low_level: str = _arg("scripted", "low level (3.2): scripted (PathExecutor, a BFS walker and digger: the "
-                          "upper bound of a perfect low level) or learned (dreamer_lite on the dense "
-                          "observation + the macro, trained online within --steps)")
+    low_level: str = _arg("scripted", "low-level behaviour model (3.2): scripted (PathExecutor, a BFS walker "
+                          "and digger: the upper bound of a perfect low level) or learned (4.1: dreamer_lite "
+                          "on the dense observation + the macro, trained online within --steps)")
     macro_budget: int = _arg(160, "env steps a macro-action may take before it ends (both low levels)")
-    ll_train_ratio: float = _arg(128.0, "learned low level: replayed steps per env step (dreamer_lite "
-                                 "VoxelMine default)")
     ll_prefill: int = _arg(1000, "learned low level: env steps of uniform random actions before it trains")
-    ll_progress: float = _arg(1.0, "learned low level: macro reward per cell gained toward the target")
-    ll_bonus: float = _arg(1.0, "learned low level: macro reward on arrival")
-    ll_cost: float = _arg(0.01, "learned low level: macro reward cost per step")
-    ll_macro_scale: float = _arg(100.0, "learned low level: weight of the macro's reconstruction loss (at 1 "
-                                 "the latent barely keeps the macro: the voxels' loss dominates)")
+    ll_progress: float = _arg(1.0, "learned low level's macro reward: per cell gained toward the macro's target")
+    ll_bonus: float = _arg(1.0, "learned low level's macro reward: on arrival at the target")
+    ll_cost: float = _arg(0.01, "learned low level's macro reward: cost per step")
+    ll_macro_scale: float = _arg(100.0, "learned low level: weight of the macro's reconstruction in its L_pred "
+                                 "(Eq. 3; at 1 the latent barely keeps the macro: the voxels' loss dominates)")
     out: str = _arg("runs/rwm", "parent folder of the run folder")
     name: str = _arg("", "run folder name (default: <task>_<chooser>_s<seed>; learned low level: "
                      "<task>_<chooser>_learnedlow_s<seed>)")
     gif: bool = _arg(False, "also stitch the graph figures into graph.gif")
     resume: bool = _arg(False, "continue the run in the run folder from its checkpoint.pt")
     quiet: bool = _arg(False, "no progress bar")
-    fig_every: int = _arg(100, "high-level steps between graph_XXXXX.png figures (0: none)")
+    fig_every: int = _arg(100, "high-level steps between figures of the embodied graph G^t, graph_XXXXX.png (0: none)")
     ckpt_every: int = _arg(10, "episodes between checkpoints (one is always written at the end)")
-    gnn_units: int = _arg(32, "graph encoder: hidden units per node/edge")
-    gnn_rounds: int = _arg(2, "graph encoder: message-passing rounds")
-    embed: int = _arg(64, "graph encoder: embedding size fed to the RSSM posterior")
-    deter: int = _arg(64, "RSSM: GRU state size |h|")
-    groups: int = _arg(8, "RSSM: categorical groups of z")
-    classes: int = _arg(8, "RSSM: classes per group of z")
-    units: int = _arg(64, "hidden units of the heads, actor and critic")
-    layers: int = _arg(2, "hidden layers of the heads, actor and critic")
-    batch_size: int = _arg(8, "high-level sequences per update")
-    seq_len: int = _arg(16, "high-level steps per replayed sequence")
-    horizon: int = _arg(8, "imagination horizon in macro-actions")
+    gnn_units: int = _arg(32, "graph encoder (the embedding of x_t = G^t in q(z_t | h_t, x_t)): hidden units")
+    embed: int = _arg(64, "graph encoder: size of the embedding of G^t")
+    deter: int = _arg(64, "RSSM (Eq. 2): size of the deterministic state h_t")
+    groups: int = _arg(8, "RSSM: categorical groups of the stochastic state z_t")
+    classes: int = _arg(8, "RSSM: classes per group of z_t")
+    units: int = _arg(64, "hidden units of the heads (Eq. 3), actor and critic")
+    batch_size: int = _arg(8, "high-level sequences per world-model update")
+    seq_len: int = _arg(16, "high-level steps (macro-actions) per replayed sequence")
+    horizon: int = _arg(8, "imagination horizon of the actor-critic, in macro-actions")
     imag_starts: int = _arg(32, "posterior states of each batch that imagination starts from")
-    replay_size: int = _arg(5000, "replay capacity in high-level steps")
     prefill: int = _arg(64, "high-level steps collected before the first update")
     train_every: int = _arg(2, "high-level steps per update once prefilled")
-    free_nats: float = _arg(1.0, "Eq. 4-5: free bits")
-    gamma: float = _arg(0.99, "discount per macro-action (paper silent; macro steps are long)")
-    lam: float = _arg(0.95, "lambda of the lambda-returns")
     entropy: float = _arg(3e-3, "actor entropy scale eta")
-    wm_lr: float = _arg(3e-4, "world-model Adam learning rate")
     ac_lr: float = _arg(1e-4, "actor and critic Adam learning rate")
 
 
@@ -667,6 +659,16 @@ def graph_metrics(graph, macros, n_lava, n_reach, depth, health):
                            lava_near, np.log1p(n_reach), depth, health]]).astype(np.float32)
 
 
+# fixed settings of the high level (DreamerV3's where the paper is silent)
+GNN_ROUNDS, LAYERS = 2, 2   # message-passing rounds of the graph encoder; hidden layers of heads, actor, critic
+FREE_NATS = 1.0             # Eq. 4-5: free bits, max(1, KL)
+BETAS = (1.0, 0.5, 0.1)     # Eq. 2: beta_pred, beta_dyn, beta_rep
+GAMMA = 0.99                # discount per macro-action (paper silent; macro steps are long)
+LAMBDA = 0.95               # lambda of the lambda-returns
+WM_LR = 3e-4                # world-model Adam learning rate
+REPLAY_SIZE = 5000          # replay capacity in high-level steps
+
+
 # -- graph encoder, heads, actor -------------------------------------------------------------------
 GRAPH_KEYS = ("node_feat", "node_mask", "edge_index", "edge_feat", "edge_mask")
 A_DIM = len(MACRO_ATTRS)  # a high-level action is fed to the RSSM as its candidate's attributes
@@ -785,13 +787,13 @@ class HighLevel(nn.Module):
 
     def __init__(self, cfg, M):
         super().__init__()
-        enc = GraphEncoder(cfg.gnn_units, cfg.gnn_rounds, cfg.embed)
+        enc = GraphEncoder(cfg.gnn_units, GNN_ROUNDS, cfg.embed)
         rssm = dreamer_lite.RSSM(enc.embed_dim, A_DIM, cfg.deter, cfg.groups, cfg.classes, cfg.units)
-        heads = GraphHeads(rssm.feat_dim, M, cfg.units, cfg.layers)
-        self.wm = dreamer_lite.WorldModel(enc, heads, rssm, cfg.units, cfg.layers)
+        heads = GraphHeads(rssm.feat_dim, M, cfg.units, LAYERS)
+        self.wm = dreamer_lite.WorldModel(enc, heads, rssm, cfg.units, LAYERS)
         self.actor = SlotActor(rssm.feat_dim, cfg.gnn_units)
-        self.critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers)
-        self.slow_critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, cfg.layers).requires_grad_(False)
+        self.critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, LAYERS)
+        self.slow_critic = dreamer_lite.Critic(rssm.feat_dim, cfg.units, LAYERS).requires_grad_(False)
         self.slow_critic.load_state_dict(self.critic.state_dict())
         self.retnorm = dreamer_lite.ReturnNorm()
 
@@ -864,7 +866,7 @@ def to_batch(rows):
 
 
 def make_optimisers(hl, cfg):
-    return {"wm": torch.optim.Adam(hl.wm.parameters(), cfg.wm_lr, eps=1e-8),
+    return {"wm": torch.optim.Adam(hl.wm.parameters(), WM_LR, eps=1e-8),
             "actor": torch.optim.Adam(hl.actor.parameters(), cfg.ac_lr, eps=1e-5),
             "critic": torch.optim.Adam(hl.critic.parameters(), cfg.ac_lr, eps=1e-5)}
 
@@ -882,7 +884,7 @@ def update(hl, opts, batch, cfg):
     """One world-model step on Eq. 2 (L_pred = L_graph + L_prop + L_rew + L_con, Eq. 3; L_dyn, L_rep
     with free bits, Eq. 4-5; betas 1, 0.5, 0.1 as DreamerV3), then one actor and critic step on
     imagined macro-action sequences from every posterior state. -> {name: float}."""
-    loss, stats, states = hl.wm.loss(batch, cfg.free_nats, (1.0, 0.5, 0.1))  # Eq. 2
+    loss, stats, states = hl.wm.loss(batch, FREE_NATS, BETAS)  # Eq. 2
     _step(opts["wm"], loss, hl.wm.parameters(), 1000.0)
     stats.update(hl.wm.decoder.parts)
     keep = torch.randperm(cfg.batch_size * cfg.seq_len)[:cfg.imag_starts]  # paper silent: a subset of starts
@@ -900,7 +902,7 @@ def update(hl, opts, batch, cfg):
     attrs, valid, slot = (torch.stack(v) for v in zip(*picks))
     logp, ent = hl.actor.logp_entropy(feat[:-1], attrs, valid, slot, symlog_attrs=True)  # (H, N)
     a_loss, c_loss, ac = dreamer_lite.actor_critic_losses(feat, logp, ent, reward, cont, hl.critic,
-                                                          hl.slow_critic, hl.retnorm, cfg.gamma, cfg.lam,
+                                                          hl.slow_critic, hl.retnorm, GAMMA, LAMBDA,
                                                           cfg.entropy)
     _step(opts["actor"], a_loss, hl.actor.parameters(), 100.0)
     _step(opts["critic"], c_loss, hl.critic.parameters(), 100.0)
@@ -959,12 +961,12 @@ class LowLevelLearner:
     """The learned low level's model and data across episodes and checkpoints: a dreamer_lite.Agent
     (VoxelMine defaults, the flat baseline's size, as 4.1 keeps "the same model size") on the env's
     observation space plus "macro" (MACRO_ENC), its replay and its update schedule (train_ratio
-    replayed steps per low-level step, uniform random actions for the first `prefill` steps)."""
+    replayed steps per low-level step, dreamer_lite's VoxelMine default; uniform random actions for the
+    first `prefill` steps)."""
 
     def __init__(self, env_space, cfg, seed):
         kv, _ = dreamer_lite.ENV_DEFAULTS["VoxelMine-v0"]
-        self.dcfg = dreamer_lite.Config(**{**kv, "env": "VoxelMine-v0", "seed": seed, "prefill": cfg.ll_prefill,
-                                           "train_ratio": cfg.ll_train_ratio})
+        self.dcfg = dreamer_lite.Config(**{**kv, "env": "VoxelMine-v0", "seed": seed, "prefill": cfg.ll_prefill})
         dreamer_lite.validate(self.dcfg)
         self.space = gym.spaces.Dict({**env_space.spaces, "macro": gym.spaces.Box(
             -np.inf, np.inf, (len(MACRO_ENC),), np.float32)})
@@ -1582,17 +1584,15 @@ def validate(cfg):
     envs.check_eval_worlds(cfg.eval_seed, "eval_seed")
     if cfg.steps < 0 or cfg.eval_episodes < 0 or cfg.fig_every < 0:
         raise ValueError("steps, eval_episodes and fig_every must be >= 0")
-    if min(cfg.max_steps, cfg.batch_size, cfg.seq_len, cfg.horizon, cfg.ckpt_every, cfg.gnn_rounds,
-           cfg.layers, cfg.train_every, cfg.imag_starts, cfg.macro_budget) < 1:
-        raise ValueError("max_steps, batch_size, seq_len, horizon, ckpt_every, gnn_rounds, layers, "
-                         "train_every, imag_starts and macro_budget must be >= 1")
-    if min(cfg.ll_train_ratio, cfg.ll_macro_scale) < 0 or cfg.ll_prefill < dreamer_lite.Config.seq_len:
-        raise ValueError(f"ll_train_ratio and ll_macro_scale must be >= 0 and ll_prefill >= "
-                         f"{dreamer_lite.Config.seq_len} (one dreamer_lite sequence), got {cfg.ll_train_ratio}, "
-                         f"{cfg.ll_macro_scale}, {cfg.ll_prefill}")
-    if cfg.prefill < cfg.seq_len or cfg.replay_size < cfg.prefill:
-        raise ValueError(f"need seq_len <= prefill <= replay_size, got {cfg.seq_len}, {cfg.prefill}, "
-                         f"{cfg.replay_size}")
+    if min(cfg.max_steps, cfg.batch_size, cfg.seq_len, cfg.horizon, cfg.ckpt_every, cfg.train_every,
+           cfg.imag_starts, cfg.macro_budget) < 1:
+        raise ValueError("max_steps, batch_size, seq_len, horizon, ckpt_every, train_every, imag_starts "
+                         "and macro_budget must be >= 1")
+    if cfg.ll_macro_scale < 0 or cfg.ll_prefill < dreamer_lite.Config.seq_len:
+        raise ValueError(f"ll_macro_scale must be >= 0 and ll_prefill >= {dreamer_lite.Config.seq_len} (one "
+                         f"dreamer_lite sequence), got {cfg.ll_macro_scale}, {cfg.ll_prefill}")
+    if cfg.prefill < cfg.seq_len or REPLAY_SIZE < cfg.prefill:
+        raise ValueError(f"need seq_len <= prefill <= {REPLAY_SIZE} (the replay), got {cfg.seq_len}, {cfg.prefill}")
 
 
 def train(cfg):
@@ -1675,7 +1675,7 @@ class Run:
         self.gcfg = GraphConfig(frontier=cfg.frontier)
         self.hl = HighLevel(cfg, 2 * self.gcfg.H_b * self.gcfg.K)
         self.opts = make_optimisers(self.hl, cfg)
-        self.hls = HighLevelSteps(cfg.replay_size, self.rng)
+        self.hls = HighLevelSteps(REPLAY_SIZE, self.rng)
         self.env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps)
         self.learner = (LowLevelLearner(self.env.observation_space, cfg, cfg.seed)
                         if cfg.low_level == "learned" else None)
@@ -1979,7 +1979,8 @@ def probe_main(argv):
     p.add_argument("--rows", type=int, default=16000, help="last replay steps to probe")
     args = p.parse_args(argv)
     with open(os.path.join(args.run_dir, "config.json")) as f:
-        cfg = Config(**json.load(f))
+        saved = json.load(f)  # may hold settings that are no longer flags: those keep their values here
+    cfg = Config(**{k: v for k, v in saved.items() if k in {f.name for f in dataclasses.fields(Config)}})
     if cfg.low_level != "learned":
         p.error(f"{args.run_dir} ran the {cfg.low_level} low level; probe needs --low-level learned")
     learner = LowLevelLearner(envs.VoxelMineEnv().observation_space, cfg, cfg.seed)
