@@ -120,6 +120,7 @@ class Config:
     ac_lr: float = _arg(1e-4, "actor and critic Adam learning rate")
 
 
+# == embodied graph and macro-actions (Sections 2, 3.1.1-3.1.2, Eq. 6-11): numpy only ============
 # Semantic classes of Section 3.1.1 (b^air, b^liq, b^dig, b^unb) plus "unknown". A table
 # semantic_of_id[block_id] -> class must use this order (VoxelMine's envs.SEMANTIC does).
 SEM_AIR, SEM_LIQUID, SEM_DIGGABLE, SEM_UNBREAKABLE, SEM_UNKNOWN = range(5)
@@ -133,7 +134,6 @@ MACRO_ATTRS = NODE_FEATURES + ("below", "level", "above", "v", "risk", "score")
 H4 = ((1, 0), (-1, 0), (0, 1), (0, -1))            # horizontal (dx, dz) moves
 
 
-# == embodied graph and macro-actions (Sections 2, 3.1.1-3.1.2, Eq. 6-11): numpy only ============
 # -- grid operators (numpy slicing, no loops over cells) -------------------------------------------
 @functools.lru_cache(maxsize=4096)
 def _slices(shape, d):
@@ -401,8 +401,9 @@ def graph_nodes(frontier, digband, S_t, unexplored, hazard, cfg):
     ctype, cband, csector = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
     ctype[k2], cband[k2], csector[k2] = t2 + 1, b2, sectors[x2, z2]
     # 3-D cells of each component; C_L: frontier faces on UNKNOWN/outside, digband faces on S_t
-    # (paper silent on what "contact" touches; Eq. 8 makes a frontier a part of S_t, so its
-    # exploration gain is its contact with the unexplored; 3.1.2 names S_t for the dig bands)
+    # departure: 3.1.2 defines "contact length c_n with the S_t" for every node; a frontier lies
+    # inside S_t (Eq. 8), so ours counts its faces on the unexplored, its exploration gain, instead
+    # (dig bands keep the paper's contact with S_t)
     contacts = (face_count(unexplored, True), face_count(S_t, False))
     cells, k3, w = [], [], []
     for t in range(2):
@@ -418,7 +419,7 @@ def graph_nodes(frontier, digband, S_t, unexplored, hazard, cfg):
                     np.bincount(k2, z2, minlength=n) / np.maximum(area, 1)], 1) - c  # (n, 3)
     # target: the component's 3-D cell nearest its centroid (paper silent: a cell to walk/dig to)
     d2 = ((cells - c - cen[k3]) ** 2).sum(1)
-    order = np.lexsort((d2, k3))
+    order = np.lexsort((d2, k3))  # cells sorted by component, nearest its centroid first
     first = order[np.r_[True, k3[order][1:] != k3[order][:-1]]] if len(order) else order
     target = np.zeros((n, 3), np.int64)
     target[k3[first]] = cells[first]
@@ -446,8 +447,9 @@ def assemble_graph(nodes, origin, cfg):
 
     Keeps the N_max - 1 nearest components (paper silent on a cap), adds the agent as node 0, star
     edges agent -> node and kNN edges (each node's knn_k nearest other nodes by centroid -> node),
-    edge features (type one-hot, distance), and pads everything. origin (3,) int: world cell of ROI
-    cell (0, 0, 0). Returns an EmbodiedGraph.
+    edge features (type one-hot, distance), and pads everything. nodes: graph_nodes' dict of (n,)
+    and (n, 3) arrays; origin (3,) int: world cell of ROI cell (0, 0, 0); cfg: GraphConfig (S, N_max,
+    knn_k). Returns an EmbodiedGraph of N = N_max nodes and E = (N_max - 1) * (1 + knn_k) edges.
     """
     N, k = cfg.N_max, cfg.knn_k
     keep = np.argsort(nodes["dist"], kind="stable")[:N - 1]
@@ -583,7 +585,8 @@ def generate_macro_actions(graph, cfg):
     """Graph-guided macro-action generator (3.1.2): score every object node by Eq. 11 and keep the
     top-K per type x sector (bands share a sector, as the paper bins by sector only).
 
-    graph: EmbodiedGraph; cfg: GraphConfig (alpha_*, risk, H_b, K). Returns MacroActions.
+    graph: EmbodiedGraph; cfg: GraphConfig (alpha_*, risk, H_b, K). Returns MacroActions of
+    M = 2 * H_b * K slots: (M,) arrays, target (M, 3), attrs (M, 15).
     """
     H_b, K = cfg.H_b, cfg.K
     c = np.log1p(graph.contact)  # paper silent on scaling: log counts, like Eq. 10's log(1 + A)

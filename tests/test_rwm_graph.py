@@ -1,7 +1,10 @@
 """Tests of rwm.py's dynamic embodied graph constructor (RWM paper 3.1.1, Eq. 6-10) and
 graph-guided macro-action generator (3.1.2, Eq. 11) on small hand-made grids, against plain-loop
 references."""
+import ast
 import collections
+import importlib.util
+import inspect
 import subprocess
 import sys
 import time
@@ -428,6 +431,49 @@ def test_constructor_keeps_reachable_memory_while_walking_a_corridor():
     assert (world[tuple(ma.target[dg].T)] == STONE).all()  # digband targets: rock next to S_t
     gc.reset()
     assert not gc.reachable.any() and (gc.roi.grid == UNK).all()
+
+
+# -- copyable core ---------------------------------------------------------------------------------
+GRAPH_CONSTANTS = ("SEM_AIR", "SEM_LIQUID", "SEM_DIGGABLE", "SEM_UNBREAKABLE", "SEM_UNKNOWN", "AGENT",
+                   "FRONTIER", "DIGBAND", "FRONTIERS", "H4", "_OFFSETS_3x3")
+GRAPH_CODE = ("GraphConfig", "_slices", "shift", "_or_shifted", "n6", "face_count", "RoiMap", "semantic_masks",
+              "walkable", "reachable", "connected_to", "frontier_mask", "frontier_unknown_mask", "digband_mask",
+              "band_of_dy", "sector_map", "connected_components", "EmbodiedGraph", "graph_nodes",
+              "_node_features", "assemble_graph", "EmbodiedGraphConstructor", "availability_score",
+              "MacroActions", "generate_macro_actions")
+
+
+def test_graph_functions_copy_out_alone_and_give_the_same_graph(tmp_path):
+    """The graph constructor (Eq. 6-10) and the macro-action generator (Eq. 11), copied by source into
+    a module that imports only numpy, dataclasses and functools, build the same graph and candidates."""
+    src = "import dataclasses\nimport functools\n\nimport numpy as np\n\n"
+    src += "\n".join(f"{k} = {getattr(rwm, k)!r}" for k in GRAPH_CONSTANTS) + "\n\n\n"
+    src += "\n\n".join(inspect.getsource(getattr(rwm, k)) for k in GRAPH_CODE)
+    tree = ast.parse(src)
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom)) for a in n.names}
+    names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+    assert imported == {"dataclasses", "functools", "numpy"} and not names & {"envs", "rwm", "dreamer_lite", "torch"}
+    path = tmp_path / "graph_core.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("graph_core", path)
+    core = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(core)
+    world = np.full((20, 8, 7), STONE, np.uint8)  # a corridor along x with a side room and lava
+    world[1:19, 3:5, 3] = AIR
+    world[5:8, 3:6, 1:6] = AIR
+    world[12, 2, 4] = LAVA
+    out = []
+    for mod in (core, rwm):
+        cfg = mod.GraphConfig(S=15, T=4)
+        gc = mod.EmbodiedGraphConstructor(cfg, SEM, hazard_ids=(LAVA,))
+        for x in range(2, 14):
+            graph = gc.update(world[x - 2:x + 3, 1:6, 1:6], (x, 3, 3))  # radius-2 cube around the feet
+        out.append((graph, mod.generate_macro_actions(graph, cfg)))
+    (g_copy, m_copy), (g, m) = out
+    assert g.node_mask.sum() > 3 and m.valid.sum() > 2
+    for a, b in ((g_copy, g), (m_copy, m)):
+        for k, v in vars(b).items():
+            np.testing.assert_array_equal(getattr(a, k), v, err_msg=k)
 
 
 # -- benchmark ---------------------------------------------------------------------------------------
