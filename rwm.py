@@ -1118,7 +1118,8 @@ def path_field(goal, walk, clear, start, max_iter=96):
 
 
 class PathExecutor:
-    """Default low-level behaviour model (3.2): BFS path planning and digging on the fused map.
+    """Scripted low level (ours, not in the paper; the default): BFS path planning and digging on the
+    fused map, the upper bound of a perfect low level for the 3.2 interface.
 
     constructor: the EmbodiedGraphConstructor the caller fuses every observation into (its ROI
     map is read here, before each act()). Frontier macro: walk the BFS-shortest path (path_field)
@@ -1130,9 +1131,9 @@ class PathExecutor:
     inventory within `ore_reach` cells is dug out first (walking, else tunnelling to it), and then
     the macro ends (ore_reflex=False: off). Safety: never steps into known lava (walkable cells
     are air), never digs a block with known lava among its 6 neighbours, never digs the floor down
-    to the known lava level (_floor_ok; lava_rule=False: off), and flees lava that starts flowing
-    in (_escape). Every macro has a step
-    budget; blocked / unsafe / budget end it early (the reason is kept in self.outcome).
+    to the known lava level (_floor_ok; lava_rule=False: off), and plugs or flees lava that starts
+    flowing in (_escape). Every macro has a step budget; blocked / unsafe / budget end it early (the
+    reason is kept in self.outcome). act() takes these steps in this order each call.
     """
 
     def __init__(self, constructor, dig_len=4, ore_reach=8, budget=160, ore_reflex=True, lava_rule=True):
@@ -1560,8 +1561,7 @@ def low_level(cfg, learner=None, learn=False):
 
 
 def make_chooser(name, hl, seed):
-    if name not in CHOOSERS:
-        raise ValueError(f"unknown chooser {name!r}; allowed: {', '.join(CHOOSERS)}")
+    """The high level named in CHOOSERS; learned acts with the HighLevel hl."""
     return {"uniform": lambda: UniformChooser(seed), "greedy": GreedyChooser,
             "learned": lambda: LearnedChooser(hl)}[name]()
 
@@ -1576,14 +1576,10 @@ TIMING_FIELDS = ("sps", "wall")  # the only columns that differ between two runs
 
 def validate(cfg):
     """Clear errors for impossible configs before any work."""
-    if cfg.task not in envs.VOXELMINE_TASKS:
-        raise ValueError(f"unknown task {cfg.task!r}; allowed: {', '.join(envs.VOXELMINE_TASKS)}")
-    if cfg.chooser not in CHOOSERS:
-        raise ValueError(f"unknown chooser {cfg.chooser!r}; allowed: {', '.join(CHOOSERS)}")
-    if cfg.low_level not in LOW_LEVELS:
-        raise ValueError(f"unknown low level {cfg.low_level!r}; allowed: {', '.join(LOW_LEVELS)}")
-    if cfg.frontier not in FRONTIERS:
-        raise ValueError(f"unknown frontier rule {cfg.frontier!r}; allowed: {', '.join(FRONTIERS)}")
+    for what, value, allowed in (("task", cfg.task, envs.VOXELMINE_TASKS), ("chooser", cfg.chooser, CHOOSERS),
+                                 ("low level", cfg.low_level, LOW_LEVELS), ("frontier rule", cfg.frontier, FRONTIERS)):
+        if value not in allowed:
+            raise ValueError(f"unknown {what} {value!r}; allowed: {', '.join(allowed)}")
     envs.check_eval_worlds(cfg.eval_seed, "eval_seed")
     if cfg.steps < 0 or cfg.eval_episodes < 0 or cfg.fig_every < 0:
         raise ValueError("steps, eval_episodes and fig_every must be >= 0")
