@@ -883,6 +883,22 @@ def _step(opt, loss, params, clip):
     opt.step()
 
 
+class ImaginedSlots:
+    """The high-level policy in imagination: at each imagined state the proposer's candidates (3.1.2
+    in imagination), a slot ~ π among them, and the slot's attributes as the action; the picks are
+    kept for the actor loss. __call__: feat (N, F) -> attrs of the chosen slots (N, 15)."""
+
+    def __init__(self, hl):
+        self.hl, self.picks = hl, []
+
+    def __call__(self, feat):
+        attrs, vlogit = self.hl.wm.decoder.propose(feat)                      # (N, M, 15), (N, M)
+        valid = (vlogit > 0) | (vlogit == vlogit.max(-1, keepdim=True).values)  # at least one slot
+        slot = sample_slot(self.hl.actor.probs(feat, attrs, valid, symlog_attrs=True))
+        self.picks.append((attrs, valid, slot))
+        return attrs[torch.arange(len(slot)), slot]
+
+
 def update(hl, opts, batch, cfg):
     """One world-model step on Eq. 2 (L_pred = L_graph + L_prop + L_rew + L_con, Eq. 3; L_dyn, L_rep
     with free bits, Eq. 4-5; betas 1, 0.5, 0.1 as DreamerV3), then one actor and critic step on
@@ -892,17 +908,9 @@ def update(hl, opts, batch, cfg):
     stats.update(hl.wm.decoder.parts)
     keep = torch.randperm(cfg.batch_size * cfg.seq_len)[:cfg.imag_starts]  # paper silent: a subset of starts
     start = {k: v.reshape(-1, v.shape[-1])[keep] for k, v in states.items()}  # (N, ...)
-    picks = []
-
-    def policy(feat):  # (N, F) -> (N, 15): imagined candidates (proposer), slot ~ π, its attrs
-        attrs, vlogit = hl.wm.decoder.propose(feat)                      # (N, M, 15), (N, M)
-        valid = (vlogit > 0) | (vlogit == vlogit.max(-1, keepdim=True).values)  # at least one slot
-        slot = sample_slot(hl.actor.probs(feat, attrs, valid, symlog_attrs=True))
-        picks.append((attrs, valid, slot))
-        return attrs[torch.arange(len(slot)), slot]
-
+    policy = ImaginedSlots(hl)
     feat, _, reward, cont = hl.wm.imagine(start, policy, cfg.horizon)  # (H + 1, N, F), (H, N) x 2
-    attrs, valid, slot = (torch.stack(v) for v in zip(*picks))
+    attrs, valid, slot = (torch.stack(v) for v in zip(*policy.picks))  # (H, N, M, 15), (H, N, M), (H, N)
     logp, ent = hl.actor.logp_entropy(feat[:-1], attrs, valid, slot, symlog_attrs=True)  # (H, N)
     a_loss, c_loss, ac = dreamer_lite.actor_critic_losses(feat, logp, ent, reward, cont, hl.critic,
                                                           hl.slow_critic, hl.retnorm, GAMMA, LAMBDA,
