@@ -908,13 +908,14 @@ def update(hl, opts, batch, cfg):
     stats.update(hl.wm.decoder.parts)
     keep = torch.randperm(cfg.batch_size * cfg.seq_len)[:cfg.imag_starts]  # paper silent: a subset of starts
     start = {k: v.reshape(-1, v.shape[-1])[keep] for k, v in states.items()}  # (N, ...)
+    start_cont = 1.0 - batch["is_terminal"].reshape(-1)[keep]  # (N,) c_0: a terminal start weighs 0
     policy = ImaginedSlots(hl)
     feat, _, reward, cont = hl.wm.imagine(start, policy, cfg.horizon)  # (H + 1, N, F), (H, N) x 2
     attrs, valid, slot = (torch.stack(v) for v in zip(*policy.picks))  # (H, N, M, 15), (H, N, M), (H, N)
     logp, ent = hl.actor.logp_entropy(feat[:-1], attrs, valid, slot, symlog_attrs=True)  # (H, N)
     a_loss, c_loss, ac = dreamer_lite.actor_critic_losses(feat, logp, ent, reward, cont, hl.critic,
                                                           hl.slow_critic, hl.retnorm, GAMMA, LAMBDA,
-                                                          cfg.entropy)
+                                                          cfg.entropy, start_cont=start_cont)
     _step(opts["actor"], a_loss, hl.actor.parameters(), 100.0)
     _step(opts["critic"], c_loss, hl.critic.parameters(), 100.0)
     dreamer_lite.ema_update(hl.slow_critic, hl.critic, 0.02)

@@ -361,6 +361,24 @@ def test_high_level_update_does_not_depend_on_the_low_level():
     assert torch.equal(params[0], params[1])
 
 
+def test_update_from_terminal_starts_only_leaves_actor_and_critic_unchanged():
+    """As dreamer_lite's update: imagination from a terminal replayed state weighs zero (c_0 = 0), so a
+    batch of terminal states only gives the actor and critic zero gradients (Adam then moves nothing)."""
+    recs = real_candidates(steps=300)[:8]
+    x, T = graph_batch(recs), len(recs)
+    batch = {"obs": {k: v[None] for k, v in x.items()}, "action": torch.zeros(1, T, rwm.A_DIM),
+             "reward": torch.ones(1, T), "is_first": torch.tensor([[1.] + [0.] * (T - 1)]),
+             "is_terminal": torch.ones(1, T)}
+    cfg = rwm.Config(gnn_units=8, embed=8, deter=16, groups=4, classes=4, units=16, batch_size=1, seq_len=T,
+                     imag_starts=4, horizon=3)
+    torch.manual_seed(0)
+    hl = rwm.HighLevel(cfg, 48)
+    before = [p.detach().clone() for m in (hl.actor, hl.critic) for p in m.parameters()]
+    rwm.update(hl, rwm.make_optimisers(hl, cfg), batch, cfg)
+    after = [p.detach() for m in (hl.actor, hl.critic) for p in m.parameters()]
+    assert all(torch.equal(p, q) for p, q in zip(before, after))
+
+
 # -- CLI ---------------------------------------------------------------------------------------------
 TINY = ["--max-steps", "60", "--eval-episodes", "1", "--gnn-units", "8", "--embed", "8", "--deter", "16",
         "--groups", "4", "--classes", "4", "--units", "16", "--batch-size", "2", "--seq-len", "4",
