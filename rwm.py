@@ -102,7 +102,8 @@ class Config:
     gif: bool = _arg(False, "also stitch the graph figures into graph.gif")
     resume: bool = _arg(False, "continue the run in the run folder from its checkpoint.pt")
     quiet: bool = _arg(False, "no progress bar")
-    fig_every: int = _arg(100, "high-level steps between figures of the embodied graph G^t, graph_XXXXX.png (0: none)")
+    fig_every: int = _arg(100, "high-level steps between figures of the embodied graph G^t, "
+                          "graph_XXXXX.png (0: none)")
     ckpt_every: int = _arg(10, "episodes between checkpoints (one is always written at the end)")
     gnn_units: int = _arg(32, "graph encoder (the embedding of x_t = G^t in q(z_t | h_t, x_t)): hidden units")
     embed: int = _arg(64, "graph encoder: size of the embedding of G^t")
@@ -838,6 +839,11 @@ def hl_row(x, prev_action, reward, is_first, is_terminal):
     row.update(action=np.asarray(prev_action, np.float32)[None], reward=np.float32([reward]),
                is_first=np.float32([is_first]), is_terminal=np.float32([is_terminal]))
     return row
+
+
+def hl_action(attrs):
+    """A high-level action as the RSSM reads it: the chosen candidate's attributes (15,), symlog."""
+    return dreamer_lite.symlog(torch.as_tensor(attrs)).numpy()
 
 
 class HighLevelSteps:
@@ -1586,7 +1592,8 @@ TIMING_FIELDS = ("sps", "wall")  # the only columns that differ between two runs
 def validate(cfg):
     """Clear errors for impossible configs before any work."""
     for what, value, allowed in (("task", cfg.task, envs.VOXELMINE_TASKS), ("chooser", cfg.chooser, CHOOSERS),
-                                 ("low level", cfg.low_level, LOW_LEVELS), ("frontier rule", cfg.frontier, FRONTIERS)):
+                                 ("low level", cfg.low_level, LOW_LEVELS),
+                                 ("frontier rule", cfg.frontier, FRONTIERS)):
         if value not in allowed:
             raise ValueError(f"unknown {what} {value!r}; allowed: {', '.join(allowed)}")
     envs.check_eval_worlds(cfg.eval_seed, "eval_seed")
@@ -1600,7 +1607,8 @@ def validate(cfg):
         raise ValueError(f"ll_macro_scale must be >= 0 and ll_prefill >= {dreamer_lite.Config.seq_len} (one "
                          f"dreamer_lite sequence), got {cfg.ll_macro_scale}, {cfg.ll_prefill}")
     if cfg.prefill < cfg.seq_len or REPLAY_SIZE < cfg.prefill:
-        raise ValueError(f"need seq_len <= prefill <= {REPLAY_SIZE} (the replay), got {cfg.seq_len}, {cfg.prefill}")
+        raise ValueError(f"need seq_len <= prefill <= {REPLAY_SIZE} (the replay), got {cfg.seq_len}, "
+                         f"{cfg.prefill}")
 
 
 def train(cfg):
@@ -1614,7 +1622,8 @@ def train(cfg):
     chooser = make_chooser(cfg.chooser, hl, cfg.seed)
     chooser.k = n["episode"]  # uniform: episode k draws from (seed, k), also after a resume
     agent = RWMAgent(chooser, run.gcfg, low_level=low_level(cfg, learner, learn=True), seed=cfg.seed)
-    bar = None if cfg.quiet else tqdm.tqdm(total=cfg.steps, initial=min(n["env_step"], cfg.steps), unit="step")
+    bar = None if cfg.quiet else tqdm.tqdm(total=cfg.steps, initial=min(n["env_step"], cfg.steps),
+                                           unit="step")
     t0 = time.time() - n["wall"]
     try:
         while n["env_step"] < cfg.steps:
@@ -1627,7 +1636,7 @@ def train(cfg):
             while not done:
                 for rec in agent.steps(obs):  # each macro-action chosen now is a high-level step t:
                     hls.add(graph_obs(rec["graph"], rec["macros"], rec["valid"], rec["metrics"]))  # x_t, a_{t-1}, r_t
-                    hls.prev = dreamer_lite.symlog(torch.as_tensor(rec["macros"].attrs[rec["slot"]])).numpy()  # a_t
+                    hls.prev = hl_action(rec["macros"].attrs[rec["slot"]])                        # a_t
                     n["hl_step"] += 1
                     if learn and hls.replay.size >= cfg.prefill and n["hl_step"] % cfg.train_every == 0:
                         batch = to_batch(hls.replay.sample(cfg.batch_size, cfg.seq_len))
@@ -1739,7 +1748,8 @@ class Run:
     def figure(self, con, rec):
         """graph_XXXXX.png of this high-level step (plot_graph)."""
         n = self.n
-        plot_graph(con, rec["graph"], rec["macros"], rec["slot"], os.path.join(self.dir, f"graph_{n['hl_step']:05d}.png"),
+        path = os.path.join(self.dir, f"graph_{n['hl_step']:05d}.png")
+        plot_graph(con, rec["graph"], rec["macros"], rec["slot"], path,
                    f"episode {n['episode']}, high-level step {n['hl_step']}")
 
 
