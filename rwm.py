@@ -1024,7 +1024,7 @@ class LowLevelLearner:
 
 
 class LearnedLowLevel:
-    """Low level (3.2) with the PathExecutor's interface, acting with a LowLevelLearner.
+    """The paper's kind of low level (3.2, 4.1: a learned policy), acting with a LowLevelLearner.
 
     constructor: the caller's EmbodiedGraphConstructor (read for arrival: a digband is dug once its
     target block is known to be open); learner: LowLevelLearner; learn: store rows and train
@@ -1062,7 +1062,7 @@ class LearnedLowLevel:
                                      np.array([terminal or arrived]), len(envs.VOXELMINE_ACTIONS)), arrived
 
     def act(self, obs, macro):
-        """(action, done) for this step of `macro` (the interface above PathExecutor)."""
+        """(action, done) for this step of `macro` (the interface at the head of this part)."""
         if macro is not self.macro:  # a new macro: a new low-level episode
             self.macro, self.steps, self.prev, self.outcome = macro, 0, 0, None
             self.state = self.learner.agent.wm.rssm.initial(1)
