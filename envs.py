@@ -13,6 +13,7 @@ import array
 import collections
 import json
 import math
+import numbers
 import os
 import sys
 import time
@@ -499,7 +500,7 @@ class PlayroomEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         """options: {"aux": (4 * N_AUX, 2) array} places the auxiliary objects (validation cases),
         {"gaze_deg": float} sets the initial gaze."""
-        super().reset(seed=seed)
+        super().reset(seed=as_seed(seed))
         options = options or {}
         self.aux = np.array(options.get("aux", self.default_aux), dtype=np.float64).reshape(4 * N_AUX, 2)
         # Section 3: the stochastic variants are of the animate behaviours; static, periodic and noise are
@@ -899,6 +900,15 @@ def train_world(seed, episode):
     return (int(seed) * 100_003 + int(episode)) % len(TRAIN_WORLDS)
 
 
+def as_seed(seed):
+    """reset()'s seed as a Python int (None stays None): any integer type names the world it says;
+    a bool, float or string is refused with a ValueError (gymnasium would take True as world 1)."""
+    if seed is None or (isinstance(seed, numbers.Integral) and not isinstance(seed, bool)):
+        return None if seed is None else int(seed)
+    raise ValueError(f"seed must be None or an integer (int or numpy integer), got {seed!r} "
+                     f"of type {type(seed).__name__}")
+
+
 def check_eval_worlds(first, name="eval seed"):
     """Raise ValueError unless worlds first, first + 1, ... can never be training worlds."""
     if int(first) < TUNE_WORLDS.start:
@@ -1288,6 +1298,7 @@ class VoxelMineEnv(gym.Env):
 
     # -- gym API ---------------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
+        seed = as_seed(seed)
         super().reset(seed=seed)
         # world w = the world of reset(seed=w); an unseeded reset draws w from TRAIN_WORLDS, so a
         # training stream never meets an evaluation world (the seed discipline above)

@@ -6,6 +6,7 @@ import json
 import math
 import os
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -51,6 +52,25 @@ def test_world_of_a_seed_is_the_world_of_its_reset():
     b.reset(seed=a.world_seed)
     assert np.array_equal(a.world, b.world) and a.facing == b.facing and a.agent_pos == b.agent_pos
 
+
+@pytest.mark.parametrize("make", [lambda: VoxelMineEnv(size=16), envs.PlayroomEnv])
+def test_any_integer_type_names_its_world_and_other_seeds_are_refused(make):
+    a, b = make(), make()
+    flat = lambda env, seed: gym.spaces.flatten(env.observation_space, env.reset(seed=seed)[0])
+    obs_int = flat(a, 7)
+    for seed in (np.int64(7), np.uint16(7), np.int32(7)):  # numpy integers name the same world
+        assert np.array_equal(flat(b, seed), obs_int)
+    assert not np.array_equal(flat(b, 8), obs_int)
+    for bad in (3.0, "a", True, np.True_, np.float64(7)):
+        with pytest.raises(ValueError, match="seed must be None or an integer"):
+            b.reset(seed=bad)
+
+
+def test_evaluate_takes_a_numpy_integer_first_world():
+    first = envs.EVAL_WORLDS_START
+    ev_np = envs.evaluate(envs.RandomMiner(0), "stone", 2, np.int64(first), 30, size=16)
+    ev_int = envs.evaluate(envs.RandomMiner(0), "stone", 2, first, 30, size=16)
+    assert ev_np["per_episode"] == ev_int["per_episode"]
 
 def test_rwm_and_dreamer_train_on_training_worlds_and_refuse_training_worlds_for_evaluation(tmp_path,
                                                                                             monkeypatch):
