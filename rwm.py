@@ -1794,15 +1794,32 @@ def probe_main(argv):
 
 
 # -- Table 1 from the run folders ------------------------------------------------------------------------
+def eval_key(e):
+    """What an evaluation measured, without who ran it or how long it took: two evaluations with the
+    same key are one measurement (a copied run folder, or runs that differ only in a setting their
+    evaluation never reads), counted once by table_rows."""
+    drop = {"seed", "wall_s", "name"}
+    return json.dumps({k: v for k, v in e.items() if k not in drop}, sort_keys=True, default=str)
+
+
+def pooled_sl(es, task):
+    """SL pooled over every successful episode of the runs es (the mean of per-run SLs weighted by
+    their successes); nan if no episode succeeded."""
+    wins = np.array([round(e["table1"][task]["SR"] * e["episodes"]) for e in es], float)
+    sl = np.array([e["table1"][task]["SL"] for e in es], float)
+    return float((wins * np.nan_to_num(sl)).sum() / wins.sum()) if wins.sum() else float("nan")
+
+
 def table_rows(evals):
     """Group Table 1 evaluations into rows and average over training seeds.
 
     evals: list of eval dicts (evaluate_run, dreamer_lite's eval.json, envs.py voxelmine's JSON), all
-    on the same worlds. A row is one agent x training budget x rule switches; per task it gets the
-    mean over its runs of SR, SL (over runs with a success) and SVR, and the s.e. over runs (n >= 2)
-    or, for a single run, the binomial s.e. of its SR / SVR. Returns a list of dicts: label, budget,
-    n (runs), seeds, and per task {SR, SR_se, SL, SVR, SVR_se}."""
-    groups = collections.defaultdict(list)
+    on the same worlds; repeats of one measurement (eval_key) count once. A row is one agent x
+    training budget x rule switches; per task it gets the mean over its runs of SR and SVR with the
+    s.e. over runs (n >= 2) or, for a single run, the binomial s.e.; SL pooled over the successful
+    episodes of all its runs. Returns a list of dicts: label, budget, n (runs), seeds, env_steps
+    (the env steps each run trained), and per task {SR, SR_se, SL, SVR, SVR_se}."""
+    groups = collections.defaultdict(dict)
     for e in evals:
         if e["agent"] == "rwm":
             learned_low = e.get("low_level", "scripted") == "learned"  # the rule switches are the executor's
@@ -1814,20 +1831,21 @@ def table_rows(evals):
             budget = e["steps"] if e["chooser"] == "learned" or learned_low else 0
         else:
             label, budget = e["agent"], e.get("steps", 0)
-        groups[(label, budget)].append(e)
+        groups[(label, budget)].setdefault(eval_key(e), e)
     rows = []
-    for (label, budget), es in groups.items():
-        row = {"label": label, "budget": budget, "n": len(es), "seeds": sorted(e.get("seed", 0) for e in es)}
+    for (label, budget), unique in groups.items():
+        es = list(unique.values())
+        row = {"label": label, "budget": budget, "n": len(es), "seeds": sorted(e.get("seed", 0) for e in es),
+               "env_steps": sorted(e.get("trained_steps", e.get("steps", 0)) for e in es)}
         for t in envs.VOXELMINE_TASKS:
             sr = np.array([e["table1"][t]["SR"] for e in es])
             svr = np.array([e["table1"][t]["SVR"] for e in es])
-            sl = [e["table1"][t]["SL"] for e in es if e["table1"][t]["SL"] == e["table1"][t]["SL"]]
             if len(es) > 1:
                 se = lambda a: float(a.std(ddof=1) / np.sqrt(len(a)))
             else:
                 se = lambda a: float(np.sqrt(a[0] * (1 - a[0]) / es[0]["episodes"]))
             row[t] = {"SR": float(sr.mean()), "SR_se": se(sr), "SVR": float(svr.mean()), "SVR_se": se(svr),
-                      "SL": float(np.mean(sl)) if sl else float("nan")}
+                      "SL": pooled_sl(es, t)}
         rows.append(row)
     order = {"RWM learned": 0, "RWM uniform": 1, "RWM greedy": 2, "scripted": 3, "random": 4, "dreamer_lite": 5}
     return sorted(rows, key=lambda r: (order.get(r["label"].split(" (")[0].split(",")[0], 9), r["label"],
@@ -1838,7 +1856,8 @@ def table_markdown(rows):
     """Table 1 as a markdown table: SR / SL per task and SVR, mean ± s.e. All tasks are scored on the
     same episodes played to the budget (envs.evaluate_ladder), so SVR (alive at the end) is one number
     per row; the paper's SVR differs per task because its episodes end on success."""
-    out = ["| agent | training steps | seeds | stone | iron | gold | diamond | SVR |", "|---|---|---|---|---|---|---|---|"]
+    out = ["| agent | training steps | env steps trained | seeds | stone | iron | gold | diamond | SVR |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         cells = []
         for t in envs.VOXELMINE_TASKS:
@@ -1847,7 +1866,9 @@ def table_markdown(rows):
             cells.append(f"{m['SR']:.2f}±{m['SR_se']:.2f} / {sl}")
         svr = r[envs.VOXELMINE_TASKS[-1]]
         seeds = ",".join(map(str, r["seeds"])) if r["budget"] else "–"
-        out.append(f"| {r['label']} | {r['budget'] or '–'} | {seeds} | " + " | ".join(cells)
+        lo, hi = r["env_steps"][0], r["env_steps"][-1]
+        trained = "–" if not hi else f"{lo}" if lo == hi else f"{lo}–{hi}"
+        out.append(f"| {r['label']} | {r['budget'] or '–'} | {trained} | {seeds} | " + " | ".join(cells)
                    + f" | {svr['SVR']:.2f}±{svr['SVR_se']:.2f} |")
     return "\n".join(out)
 

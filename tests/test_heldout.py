@@ -297,7 +297,7 @@ def test_table_rows_mean_and_standard_error_over_seeds(tmp_path):
     greedy = by[("RWM greedy", 0)]
     assert greedy["diamond"]["SR_se"] == pytest.approx(math.sqrt(0.25 / 200))  # one run: binomial
     assert by[("RWM learned (no ore reflex)", 40000)]["n"] == 1
-    low = rwm.table_rows([fake_eval(s, 0.1, 0.5, chooser="uniform", low_level="learned", ore_reflex=False)
+    low = rwm.table_rows([fake_eval(s, 0.1 + s / 10, 0.5, chooser="uniform", low_level="learned", ore_reflex=False)
                           for s in (0, 1)] + [fake_eval(0, 0.3, 0.7, steps=0, chooser="uniform")])
     by = {(r["label"], r["budget"]): r for r in low}  # a learned low level trains: its rows have a budget,
     assert by[("RWM uniform, learned low level", 40000)]["n"] == 2  # and the executor's rule switches
@@ -306,5 +306,21 @@ def test_table_rows_mean_and_standard_error_over_seeds(tmp_path):
     run.mkdir(parents=True)
     (run / "eval_s40000.json").write_text(json.dumps(fake_eval(0, 0.2, 0.6)))
     md = rwm.main(["table", "--runs", str(tmp_path)])
-    assert "| RWM learned | 40000 | 0 | 0.20±0.03 / 100 | 0.20±0.03 / 100 |" in md  # SR / SL per task
+    assert "| RWM learned | 40000 | 40000 | 0 | 0.20±0.03 / 100 | 0.20±0.03 / 100 |" in md  # SR / SL per task
     assert md.splitlines()[-1].endswith("| 0.60±0.03 |")  # SVR once per row
+
+
+def test_one_measurement_counts_once_and_sl_is_pooled_over_successful_episodes(tmp_path):
+    a, copy = fake_eval(0, 0.2, 0.6, trained_steps=40177), fake_eval(0, 0.2, 0.6, trained_steps=40177)
+    other_seed_same_eval = fake_eval(1, 0.2, 0.6, trained_steps=40177)  # e.g. an untrained chooser's seeds
+    b = fake_eval(2, 0.05, 0.6, trained_steps=42607)
+    b["table1"]["diamond"]["SL"] = 400.0  # 10 successes at 400 steps beside run a's 40 at 100
+    row, = rwm.table_rows([a, copy, other_seed_same_eval, b])
+    assert row["n"] == 2 and row["seeds"] == [0, 2] and row["env_steps"] == [40177, 42607]
+    assert row["diamond"]["SL"] == pytest.approx((40 * 100 + 10 * 400) / 50)  # not (100 + 400) / 2
+    none = fake_eval(0, 0.0, 0.6)
+    assert math.isnan(rwm.table_rows([none])[0]["diamond"]["SL"])
+    md = rwm.table_markdown(rwm.table_rows([a, b]))
+    assert "| RWM learned | 40000 | 40177–42607 | 0,2 |" in md and "0.00±0.00 / –" in rwm.table_markdown(
+        rwm.table_rows([none]))
+
