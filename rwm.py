@@ -1685,9 +1685,12 @@ def evaluate_run(cfg, hl, run_dir, trained_steps, learner=None):
     training). Per macro type: how many ended, the share completed (arrived / dug) and the mean env
     steps each took. Writes eval.json and a copy named after the training budget, eval_s<steps>.json,
     which `python rwm.py table` reads."""
-    torch.manual_seed(cfg.eval_seed)
-    agent = RWMAgent(make_chooser(cfg.chooser, hl, cfg.eval_seed), GraphConfig(frontier=cfg.frontier),
-                     low_level=low_level(cfg, learner, learn=False), seed=cfg.eval_seed)
+    # the evaluation's own randomness (choosers, sampled actions) comes from the training seed and the
+    # first world, so two seeds of an untrained chooser are two samples, not one evaluation twice
+    seed = int(np.random.SeedSequence([cfg.seed, cfg.eval_seed]).generate_state(1)[0])
+    torch.manual_seed(seed)
+    agent = RWMAgent(make_chooser(cfg.chooser, hl, seed), GraphConfig(frontier=cfg.frontier),
+                     low_level=low_level(cfg, learner, learn=False), seed=seed)
     t = time.time()
     ev = envs.evaluate(agent, "diamond", cfg.eval_episodes, cfg.eval_seed, cfg.max_steps,
                        end_on_success=False)

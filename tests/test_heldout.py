@@ -324,3 +324,12 @@ def test_one_measurement_counts_once_and_sl_is_pooled_over_successful_episodes(t
     assert "| RWM learned | 40000 | 40177–42607 | 0,2 |" in md and "0.00±0.00 / –" in rwm.table_markdown(
         rwm.table_rows([none]))
 
+
+def test_two_seeds_of_an_untrained_chooser_are_two_evaluations(tmp_path):
+    for s in (0, 1):
+        rwm.main(["--chooser", "uniform", "--steps", "0", "--seed", str(s), "--eval-episodes", "2",
+                  "--max-steps", "150", "--fig-every", "0", "--quiet", "--out", str(tmp_path), "--name", f"u{s}"])
+    ev0, ev1 = (json.load(open(tmp_path / f"u{s}" / "eval.json")) for s in (0, 1))
+    assert ev0["seeds"] == ev1["seeds"]  # the same worlds,
+    assert ev0["macro_outcomes"] != ev1["macro_outcomes"]  # other choices among their candidates
+    assert rwm.eval_key(ev0) != rwm.eval_key(ev1)
