@@ -649,6 +649,178 @@ def plot_figure5a(rows, path):
     plt.close(fig)
 
 
+# -- Figure 5b-c: early indicators and factor analysis (Section 7) --
+# Not part of the method: Section 7's analysis of the sweep's runs. The paper's Appendix H, which would give its
+# predictors, is missing, so the predictors here are ours; each docstring names its choice.
+
+def _ranks(x):
+    """x (N,) -> (N,) ranks 0..N-1, ties sharing their mean rank."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(len(x))
+    ranks[order] = np.arange(len(x))
+    _, tie, count = np.unique(x, return_inverse=True, return_counts=True)
+    return (np.bincount(tie, ranks) / count)[tie]
+
+
+def spearman(a, b):
+    """Spearman's ρ: Pearson's r of the ranks. a, b (N,) -> float; nan where either is constant."""
+    ra, rb = _ranks(np.asarray(a, float)), _ranks(np.asarray(b, float))
+    if np.ptp(ra) == 0 or np.ptp(rb) == 0:
+        return float("nan")
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def r_squared(y, pred):
+    """R² = 1 - Σ (y - ŷ)² / Σ (y - ȳ)²; y, pred (N,) -> float, below 0 where ŷ does worse than ȳ."""
+    return float(1 - np.sum((y - pred) ** 2) / np.sum((y - np.mean(y)) ** 2))
+
+
+def least_squares(X, y):
+    """Ordinary least squares with an intercept: X (N, F), y (N,) -> ŷ = w[0] + X w[1:] as w (F + 1,);
+    the minimum-norm w where X is rank-deficient."""
+    return np.linalg.lstsq(np.c_[np.ones(len(X)), X], y, rcond=None)[0]
+
+
+def seed_split_predict(X, y, seeds):
+    """Leave-one-seed-out predictions: each run's ŷ comes from least_squares fitted on the runs of the other
+    seeds only (fit on seeds 0-1, score seed 2, rotate). X (N, F), y (N,), seeds (N,) -> ŷ (N,)."""
+    pred = np.empty(len(y))
+    for s in np.unique(seeds):
+        held = seeds == s
+        w = least_squares(X[~held], y[~held])
+        pred[held] = w[0] + X[held] @ w[1:]
+    return pred
+
+
+def held_out_accuracy(X, y, seeds):
+    """seed_split_predict's ŷ scored on the held-out runs: (Spearman ρ(ŷ, y) per held-out seed, R² of all ŷ)."""
+    pred = seed_split_predict(X, y, seeds)
+    return [spearman(pred[seeds == s], y[seeds == s]) for s in np.unique(seeds)], r_squared(y, pred)
+
+
+def indicator_data(results):
+    """The runs as arrays, each run with a Random run of its world x behaviour (as Table 1) and the first run's
+    evaluation steps. Final performance y = log of the run's Table 1 ratio (Random's mean final animate loss
+    over the run's): raw losses differ ~100x between behaviours, the ratio compares a run with what Random
+    reaches on the same behaviour. att[:, k] = attention differential in the k-th evaluation interval (share
+    of its steps with the animate quadrant in view minus the mean share of the three others, Figure 4's
+    quantity); perf[:, k] = log of the Table 1 ratio at the k-th evaluation (Random's mean animate loss at that
+    step over the run's). -> dict(steps (E,), y (N,), att (N, E), perf (N, E), seeds (N,), methods (N,))."""
+    steps = results[0]["curve"][0]
+    runs = [r for r in results if r["curve"][0] == steps and len(r["seen"]) >= steps[-1]]
+    random = {}
+    for r in _group(runs, method="random"):
+        random.setdefault((r["world"], r["behavior"]), []).append(r)
+    runs = [r for r in runs if (r["world"], r["behavior"]) in random]
+    bounds = [0] + list(steps)
+    y, att, perf = [], [], []
+    for r in runs:
+        base = random[(r["world"], r["behavior"])]
+        y.append(np.log(np.mean([b["final_loss"] for b in base]) / r["final_loss"]))
+        perf.append(np.log(np.mean([b["curve"][1] for b in base], 0) / np.array(r["curve"][1])))  # (E,)
+        seen = np.asarray(r["seen"])
+        share = np.array([np.mean(seen[a:b, None] == np.arange(4), 0) for a, b in zip(bounds, bounds[1:])])  # (E, 4)
+        att.append(share[:, 3] - share[:, :3].mean(1))  # (E,)
+    return dict(steps=np.array(steps), y=np.array(y), att=np.array(att).reshape(len(runs), len(steps)),
+                perf=np.array(perf).reshape(len(runs), len(steps)), seeds=np.array([r["seed"] for r in runs]),
+                methods=np.array([r["method"] for r in runs]))
+
+
+def figure5b(data):
+    """Figure 5b: for each evaluation step T, ATT_T (least squares on the attention differentials of the
+    intervals up to T) and PERF_T (on the log Table 1 ratios of the evaluations up to T), each scored by
+    held_out_accuracy. -> [(T, (ρ per held-out seed, R²) of ATT_T, the same of PERF_T)]."""
+    y, seeds = data["y"], data["seeds"]
+    return [(int(T), held_out_accuracy(data["att"][:, :k + 1], y, seeds),
+             held_out_accuracy(data["perf"][:, :k + 1], y, seeds)) for k, T in enumerate(data["steps"])]
+
+
+def figure5c(data):
+    """Figure 5c's factor diagram as in-sample R² of least squares over all runs, with attention a = the
+    run's mean attention differential (over its whole run) and the curiosity signal as a one-hot of the method:
+    'performance ~ attention', 'attention ~ signal', 'performance ~ signal', 'performance ~ attention + signal'
+    (the last against the first: what the signal explains beyond attention). -> {fit: R²}."""
+    y, a = data["y"], data["att"].mean(1)  # (N,), (N,)
+    signal = (data["methods"][:, None] == np.unique(data["methods"])[1:]).astype(float)  # (N, methods - 1)
+    fits = {"performance ~ attention": (a[:, None], y), "attention ~ signal": (signal, a),
+            "performance ~ signal": (signal, y), "performance ~ attention + signal": (np.c_[a, signal], y)}
+    out = {}
+    for name, (X, target) in fits.items():
+        w = least_squares(X, target)
+        out[name] = r_squared(target, w[0] + X @ w[1:])
+    return out
+
+
+def figure5bc(results):
+    """indicator_data, figure5b and figure5c of the runs; None with fewer than 2 seeds (no seed to hold out)
+    or fewer than 2 methods."""
+    data = indicator_data(results) if results else None
+    if data is None or len(np.unique(data["seeds"])) < 2 or len(np.unique(data["methods"])) < 2:
+        return None
+    return dict(b=figure5b(data), c=figure5c(data), n=len(data["y"]), seeds=sorted(set(data["seeds"].tolist())))
+
+
+def _mean_se(v):
+    v = np.asarray(v, float)
+    return float(np.mean(v)), float(np.std(v, ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
+
+
+def figure5bc_markdown(bc):
+    """figure5bc's numbers as Markdown: Figure 5b's accuracy per T, the T where ATT_T leads, Figure 5c's R²."""
+    lines = [f"Figure 5b: early indicators of final performance (figure5bc.png), {bc['n']} runs. Target: log of the "
+             "run's Table 1 ratio. ATT_T: least squares on its attention differential (animate share minus the "
+             "others' mean) in each evaluation interval up to T; PERF_T: on its log Table 1 ratio at each "
+             f"evaluation up to T. Fitted on all seeds but one, scored on the held-out seed, each of {bc['seeds']} "
+             "held out in turn: Spearman ρ on the held-out runs (mean ± s.e. over held-out seeds) and R² of all "
+             "held-out predictions. The paper's Appendix H (its predictors) is missing: these are ours.", "",
+             "| T | ATT_T ρ | PERF_T ρ | ATT_T R² | PERF_T R² |", "|---|---|---|---|---|"]
+    lead = []
+    for T, (att_rho, att_r2), (perf_rho, perf_r2) in bc["b"]:
+        (am, ase), (pm, pse) = _mean_se(att_rho), _mean_se(perf_rho)
+        lines.append(f"| {T} | {am:.3f} ± {ase:.3f} | {pm:.3f} ± {pse:.3f} | {att_r2:.3f} | {perf_r2:.3f} |")
+        lead += [T] if am > pm else []
+    lines += ["", f"ATT_T has the higher ρ at {len(lead)} of {len(bc['b'])} T: {lead}", "",
+              "Figure 5c: factor analysis, in-sample R² over all runs (attention: the run's mean attention "
+              "differential; signal: the method, one-hot)", "", "| fit | R² |", "|---|---|"]
+    lines += [f"| {name} | {v:.3f} |" for name, v in bc["c"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def plot_figure5bc(bc, path):
+    """Figure 5b (held-out ρ of ATT_T and PERF_T against T, band: range over held-out seeds) beside Figure 5c
+    (signal -> attention -> performance, each arrow with its R²)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (ax, axc) = plt.subplots(1, 2, figsize=(11, 3.6), gridspec_kw=dict(width_ratios=(1.3, 1)))
+    T = [row[0] for row in bc["b"]]
+    for i, label in ((1, "ATT_T (attention before T)"), (2, "PERF_T (validation loss before T)")):
+        rho = np.array([row[i][0] for row in bc["b"]])  # (len(T), seeds)
+        line, = ax.plot(T, rho.mean(1), marker="o", ms=3, label=label)
+        ax.fill_between(T, rho.min(1), rho.max(1), color=line.get_color(), alpha=0.2)
+    ax.axhline(0, color="gray", lw=0.5)
+    ax.set(xlabel="T (env steps)", ylabel="Spearman ρ on held-out seeds",
+           title="(b) early indicators of final performance")
+    ax.legend(fontsize=8, title="band: range over held-out seeds", title_fontsize=7)
+    c = bc["c"]
+    boxes = {"curiosity signal": (0.12, 0.7), "attention": (0.5, 0.7), "final performance": (0.88, 0.7)}
+    for name, xy in boxes.items():
+        axc.text(*xy, name, ha="center", va="center", fontsize=9, bbox=dict(boxstyle="round", fc="white"))
+    arrow = dict(arrowstyle="->", lw=1.2)
+    axc.annotate("", (0.37, 0.7), (0.25, 0.7), arrowprops=arrow)
+    axc.annotate("", (0.72, 0.7), (0.6, 0.7), arrowprops=arrow)
+    axc.annotate("", (0.82, 0.6), (0.18, 0.6), arrowprops=dict(arrow, ls="--", connectionstyle="arc3,rad=0.35"))
+    axc.text(0.31, 0.8, f"R² {c['attention ~ signal']:.2f}", ha="center", fontsize=8)
+    axc.text(0.66, 0.8, f"R² {c['performance ~ attention']:.2f}", ha="center", fontsize=8)
+    axc.text(0.5, 0.36, f"signal alone: R² {c['performance ~ signal']:.2f}; attention + signal: "
+             f"{c['performance ~ attention + signal']:.2f}", ha="center", fontsize=8)
+    axc.set(xlim=(0, 1), ylim=(0, 1), title="(c) factor analysis (in-sample R²)")
+    axc.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def require_fresh(parser, configs):
     """Stop with the stale run folders named, before any run is started or aggregated."""
     stale = stale_runs(configs)
@@ -785,6 +957,10 @@ def compare_main(argv):
     human = figure5a(results)
     md = tables_markdown(results) + ("\n" + figure5a_markdown(human) if human else "")
     os.makedirs(out, exist_ok=True)
+    bc = figure5bc(results)  # Figure 5b-c; None without 2 seeds to split by
+    if bc:
+        md += "\n" + figure5bc_markdown(bc)
+        plot_figure5bc(bc, os.path.join(out, "figure5bc.png"))
     with open(os.path.join(out, "tables.md"), "w") as f:
         f.write(md)
     plot_sweep(results, out)
