@@ -701,8 +701,8 @@ def held_out_accuracy(X, y, seeds):
 def indicator_data(results):
     """The runs as arrays, each run with a Random run of its world x behaviour (as Table 1) and the first run's
     evaluation steps. Final performance y = log of the run's Table 1 ratio (Random's mean final animate loss
-    over the run's): raw losses differ ~100x between behaviours, the ratio compares a run with what Random
-    reaches on the same behaviour. att[:, k] = attention differential in the k-th evaluation interval (share
+    over the run's): a raw loss's scale is set by its behaviour (Random's differ 5x between them), the
+    ratio compares a run with what Random reaches on the same behaviour. att[:, k] = attention differential in the k-th evaluation interval (share
     of its steps with the animate quadrant in view minus the mean share of the three others, Figure 4's
     quantity); perf[:, k] = log of the Table 1 ratio at the k-th evaluation (Random's mean animate loss at that
     step over the run's). -> dict(steps (E,), y (N,), att (N, E), perf (N, E), seeds (N,), methods (N,))."""
