@@ -799,17 +799,18 @@ class Agent:
         self.opt_wm = torch.optim.Adam(self.wm.parameters(), cfg.wm_lr, eps=1e-8, fused=True)
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), cfg.actor_lr, eps=1e-5, fused=True)
         self.opt_critic = torch.optim.Adam(self.critic.parameters(), cfg.critic_lr, eps=1e-5, fused=True)
-        self.wm_loss, self.ac_losses = self.wm.loss, self.imagined_losses
+        self.wm_loss, self.ac_losses, self.compiled = self.wm.loss, self.imagined_losses, False
         if cfg.compile and compile_problem() is None:
             self.wm_loss = torch.compile(self.wm.loss, options=COMPILE_OPTIONS)
             self.ac_losses = torch.compile(self.imagined_losses, options=COMPILE_OPTIONS)
+            self.compiled = True
         elif cfg.compile:
             self.eager_fallback(compile_problem())
 
     def eager_fallback(self, why: str) -> None:
         """Give up on --compile: warn once and use the eager losses from now on (the same numbers)."""
         warnings.warn(f"--compile: {why}; running the eager update instead (same numbers, slower)", stacklevel=2)
-        self.wm_loss, self.ac_losses = self.wm.loss, self.imagined_losses
+        self.wm_loss, self.ac_losses, self.compiled = self.wm.loss, self.imagined_losses, False
 
     def guarded(self, phase: Callable) -> dict:
         """Run one update phase; if the compiled code fails (its compile happens in the first forward and
@@ -821,7 +822,7 @@ class Agent:
         except FloatingPointError:  # a NaN loss is the run's problem, not the compiler's
             raise
         except Exception as e:  # noqa: BLE001  inductor raises many kinds (BackendCompilerFailed, ...)
-            if self.wm_loss is self.wm.loss:
+            if not self.compiled:  # an eager exception is a real error, not the compiler's
                 raise
             torch.set_rng_state(rng)
             self.eager_fallback(f"compiling failed ({type(e).__name__}: {str(e).splitlines()[0][:200]})")

@@ -574,6 +574,24 @@ def test_compile_falls_back_to_eager_with_one_warning(monkeypatch, how, says):
     assert eager[0] == fallen[0] and all(torch.equal(p, q) for p, q in zip(eager[1], fallen[1]))  # same numbers
 
 
+@pytest.mark.parametrize("phase", ["update_world_model", "imagined_losses"])
+def test_eager_update_error_raises_not_falls_back(monkeypatch, phase):
+    """Only a compiled phase falls back to eager: an exception in an eager update propagates, with no
+    "--compile" warning and no second try."""
+    calls = []
+
+    def broken(self, *a, **k):
+        calls.append(1)
+        raise RuntimeError("a bug in the update")
+    monkeypatch.setattr(dl.Agent, phase, broken)
+    agent = dl.Agent(dl.make_env("CartPole-v1").observation_space, 2, tiny(), torch.device("cpu"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning would fail the test
+        with pytest.raises(RuntimeError, match="a bug in the update"):
+            agent.update(cartpole_batch())
+    assert calls == [1]
+
+
 def test_greedy_evaluation_logged_and_leaves_training_unchanged(tmp_path, monkeypatch):
     """eval_return appears on evaluation rows only, is reproducible, and evaluating (on a fork of the
     RNG, on env seeds of its own) does not change any training column."""
