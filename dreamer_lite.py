@@ -10,7 +10,7 @@ losses and the actor-critic update from here; none of them reads a config or glo
   TwoHot, symlog/symexp, mlp, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
 
 Run:  python dreamer_lite.py --env CartPole-v1  (its defaults: imagined continue probabilities, 3x learning rates)
-      python dreamer_lite.py --env VoxelMine-v0 --task diamond --steps 40000 --ladder_episodes 200  (a Table 1 row)
+      python dreamer_lite.py --env VoxelMine-v0 --task diamond --steps 40000 --ladder-episodes 200  (a Table 1 row)
       python dreamer_lite.py --env CartPole-v1 --profile 30 --threads 2  (where one update's time goes)
 """
 import argparse
@@ -40,58 +40,45 @@ import torch.nn.functional as F
 @dataclass
 class Config:
     env: str = "CartPole-v1"  # gymnasium env id with Discrete actions (CartPole-v1, VoxelMine-v0, ...)
-    task: str = "stone"  # VoxelMine task (stone, iron, gold, diamond); ignored by other envs
+    task: str = "stone"  # VoxelMine task (stone, iron, gold, diamond; RWM Table 1); ignored by other envs
     name: str = ""  # run name under runs/dreamer_lite/ (default: <env>_s<seed>)
     seed: int = 0  # seeds numpy, torch and the envs
     device: str = "auto"  # auto | cpu | cuda
-    threads: int = 0  # torch CPU threads (0: torch's default)
-    compile: bool = False  # torch.compile the update losses (faster updates, same numbers; minutes to compile cold)
+    threads: int = 0  # torch CPU threads for the forward passes (0: torch's default; backward uses one)
+    compile: bool = False  # torch.compile the world-model and actor-critic losses (same numbers, faster; minutes to compile cold)
     steps: int = 50_000  # env steps in total (summed over the parallel envs)
-    num_envs: int = 1  # parallel envs through gymnasium's vector API
-    prefill: int = 1_000  # env steps with uniform random actions before training starts
-    train_ratio: float = 256.0  # replayed steps per env step: updates per env step = ratio / (B * T)
-    batch_size: int = 16  # B: sequences per world-model update
+    num_envs: int = 1  # parallel envs collecting experience (gymnasium's vector API)
+    prefill: int = 1_000  # env steps with uniform random actions that fill the replay before training starts
+    train_ratio: float = 256.0  # DreamerV3's train ratio: replayed steps per env step (updates per env step = ratio / (B * T))
+    batch_size: int = 16  # B: replayed sequences per world-model update
     seq_len: int = 32  # T: length of each replayed sequence (DreamerV3: 64)
     replay_size: int = 1_000_000  # replay capacity in env steps (per env: replay_size // num_envs)
-    deter: int = 64  # GRU deterministic state size |h| (sized for a 2-core CPU; DreamerV3 XS-S: 256-512)
-    groups: int = 8  # categorical latent z: number of one-hot groups (DreamerV3: 32)
-    classes: int = 8  # categorical latent z: classes per group (DreamerV3: 32)
+    deter: int = 64  # size of the RSSM's deterministic state h_t (sized for a 2-core CPU; DreamerV3 XS-S: 256-512)
+    groups: int = 8  # the stochastic state z_t: number of categorical variables (DreamerV3: 32)
+    classes: int = 8  # the stochastic state z_t: classes per categorical (DreamerV3: 32)
     units: int = 64  # hidden units of every MLP
     layers: int = 2  # hidden layers of every MLP head (encoder, decoder, reward, continue, actor, critic)
-    cnn_depth: int = 16  # channels of the first image-encoder conv (doubles per layer)
-    id_embed: int = 8  # embedding size per integer block id (Dict voxel observations)
-    unimix: float = 0.01  # DreamerV3: 1% uniform mix in every categorical (latents and actor)
-    free_nats: float = 1.0  # RWM Eq. 4-5: free bits, KL clipped below at this many nats
-    beta_pred: float = 1.0  # RWM Eq. 2: weight of the prediction loss
-    beta_dyn: float = 0.5  # RWM Eq. 2: weight of the dynamics loss
-    beta_rep: float = 0.1  # RWM Eq. 2: weight of the representation loss
-    horizon: int = 15  # imagination horizon H
-    imag_cont: str = "mode"  # imagined continue flags: mode (DreamerV3, 0/1) or prob (the Bernoulli mean, DreamerV2)
+    horizon: int = 15  # imagination horizon H of the actor-critic (DreamerV3: 15)
+    imag_cont: str = "mode"  # imagined continue flags c_t: mode (DreamerV3, 0/1) or prob (the Bernoulli mean, DreamerV2)
     imag_starts: int = 128  # posterior states of each batch that imagination starts from (0: all B * T, as DreamerV3)
-    gamma: float = 0.997  # discount γ (DreamerV3: 1 - 1/333)
-    lam: float = 0.95  # λ of the λ-returns
-    entropy: float = 3e-4  # actor entropy scale η
-    slow_critic_rate: float = 0.02  # EMA rate of the slow critic target
-    slow_critic_reg: float = 1.0  # weight of the critic regulariser towards the slow critic
-    repval: float = 0.0  # weight of a critic loss on λ-returns of the replayed sequences (later DreamerV3 code: 0.3)
-    retnorm_decay: float = 0.99  # EMA decay of the return percentiles (5th, 95th)
-    wm_lr: float = 1e-4  # world-model Adam learning rate
-    actor_lr: float = 3e-5  # actor Adam learning rate
-    critic_lr: float = 3e-5  # critic Adam learning rate
-    wm_clip: float = 1000.0  # world-model gradient-norm clip
-    ac_clip: float = 100.0  # actor and critic gradient-norm clip
+    wm_lr: float = 1e-4  # learning rate of the world model (RWM Eq. 2; DreamerV3: 1e-4)
+    actor_lr: float = 3e-5  # learning rate of the actor (DreamerV3: 3e-5)
+    critic_lr: float = 3e-5  # learning rate of the critic (DreamerV3: 3e-5)
     log_every: int = 1_000  # env steps between metrics.csv rows
-    eval_every: int = 5_000  # env steps between greedy evaluations (eval_return column; 0: none)
-    eval_episodes: int = 5  # episodes per greedy evaluation, on env seeds not used in training
-    target_return: float = 0.0  # stop once return_avg20 (last 20 training episodes) reaches this (0: never)
-    ladder_episodes: int = 0  # VoxelMine: after training, RWM Table 1 (SR/SL/SVR per task) over this many episodes
+    eval_every: int = 5_000  # env steps between greedy evaluations on held-out seeds (eval_return column; 0: none)
+    eval_episodes: int = 5  # episodes per greedy evaluation
+    target_return: float = 0.0  # stop once the mean return of the last 20 training episodes reaches this (0: never)
+    ladder_episodes: int = 0  # VoxelMine: after training, RWM Table 1 (SR / SL / SVR per task) over this many episodes
     ladder_seed: int = 1_000_000  # first world of the Table 1 episodes (>= 900,000, envs.py's seed discipline)
-    ckpt_every: int = 10_000  # env steps between checkpoints (one is always written at the end)
-    open_loop_context: int = 5  # observed steps before the open-loop prediction plot imagines
+    ckpt_every: int = 10_000  # env steps between checkpoints for --resume (one is always written at the end)
     resume: bool = False  # continue the run in runs/dreamer_lite/<name>/ from its checkpoint
     quiet: bool = False  # no progress bar
-    plots: bool = True  # write the return-curve and open-loop PNGs at the end
-    profile: int = 0  # time this many updates at these settings, print where the time goes, and exit (no run)
+    plots: bool = True  # write the return curve and the open-loop prediction plot at the end
+    profile: int = 0  # time this many updates phase by phase at these settings, print the table and exit (no run)
+    # DreamerV3's fixed hyperparameters (the same in every domain) are the defaults of the pieces below, not
+    # flags: 1% unimix, free bits 1 nat and β_pred, β_dyn, β_rep = 1, 0.5, 0.1 (RWM Eq. 2-5), γ = 0.997,
+    # λ = 0.95, entropy scale η = 3e-4, slow critic EMA 0.02 and regulariser 1, return-percentile decay 0.99,
+    # gradient-norm clips 1000 (world model) and 100 (actor, critic).
 
 
 # Per-environment defaults, as DreamerV3's configs have them: parse_config applies the env's entry to every
@@ -116,12 +103,17 @@ def _field_help() -> dict:
     return {m.group(1): m.group(2) for m in re.finditer(r"^\s+(\w+): \w+ = .*?  # (.*)$", src, re.M)}
 
 
+def flag(field: str) -> str:
+    """The command-line spelling of a Config field: dashes (train_ratio -> train-ratio), as in every script."""
+    return field.replace("_", "-")
+
+
 def parse_config(argv=None) -> Config:
     """Build an argparse parser from the Config dataclass (one flag per field) and parse argv; the
     ENV_DEFAULTS entry of the chosen --env fills every flag the command line does not give."""
     helps = _field_help()
     epilog = "per-environment defaults (used where the flag is not given):\n" + "\n".join(
-        f"  {env}: {' '.join(f'--{k} {v}' for k, v in kv.items())}\n      why: {why}"
+        f"  {env}: {' '.join(f'--{flag(k)} {v}' for k, v in kv.items())}\n      why: {why}"
         for env, (kv, why) in ENV_DEFAULTS.items())
     p = argparse.ArgumentParser(description=__doc__, epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter,
                                 argument_default=argparse.SUPPRESS)  # only the flags given appear in the namespace
@@ -130,9 +122,9 @@ def parse_config(argv=None) -> Config:
         per_env = "".join(f"; {env}: {kv[f.name]}" for env, (kv, _) in ENV_DEFAULTS.items() if f.name in kv)
         h = f"{helps.get(f.name, '')} (default: {f.default}{per_env})".replace("%", "%%")
         if kind is bool:
-            p.add_argument(f"--{f.name}", action=argparse.BooleanOptionalAction, help=h)
+            p.add_argument(f"--{flag(f.name)}", action=argparse.BooleanOptionalAction, help=h)
         else:
-            p.add_argument(f"--{f.name}", type=kind, help=h)
+            p.add_argument(f"--{flag(f.name)}", type=kind, help=h)
     given = vars(p.parse_args(argv))
     env_defaults = ENV_DEFAULTS.get(given.get("env", Config.env), ({}, ""))[0]
     return Config(**{**env_defaults, **given})
@@ -303,7 +295,7 @@ class Encoder(nn.Module):
     embedding per id, flattened, then an MLP; 'image' keys (uint8 HxWxC): a small stride-2 CNN.
     Input: {key: (N, *shape)} tensors from `to_torch`; output (N, embed_dim)."""
 
-    def __init__(self, space: gym.Space, units: int, layers: int, cnn_depth: int, id_embed: int):
+    def __init__(self, space: gym.Space, units: int, layers: int, cnn_depth: int = 16, id_embed: int = 8):
         super().__init__()
         self.spaces = space_dict(space)
         self.nets, self.embeds, self.low = nn.ModuleDict(), nn.ModuleDict(), {}
@@ -350,7 +342,7 @@ class Decoder(nn.Module):
     term; for graphs rwm.py swaps in its own L_graph). 'vector': symlog MSE; 'ids': cross-entropy per
     cell; 'image': MSE on pixels scaled to [-0.5, 0.5] through a transposed CNN."""
 
-    def __init__(self, space: gym.Space, feat_dim: int, units: int, layers: int, cnn_depth: int):
+    def __init__(self, space: gym.Space, feat_dim: int, units: int, layers: int, cnn_depth: int = 16):
         super().__init__()
         self.spaces = space_dict(space)
         self.nets, self.low, self.num = nn.ModuleDict(), {}, {}
@@ -544,12 +536,12 @@ class WorldModel(nn.Module):
     @classmethod
     def for_space(cls, obs_space: gym.Space, action_dim: int, cfg: Config) -> "WorldModel":
         """Encoder/decoder for a Box, image or Dict observation space, sized by cfg."""
-        encoder = Encoder(obs_space, cfg.units, cfg.layers, cfg.cnn_depth, cfg.id_embed)
-        rssm = RSSM(encoder.embed_dim, action_dim, cfg.deter, cfg.groups, cfg.classes, cfg.units, cfg.unimix)
-        decoder = Decoder(obs_space, rssm.feat_dim, cfg.units, cfg.layers, cfg.cnn_depth)
+        encoder = Encoder(obs_space, cfg.units, cfg.layers)
+        rssm = RSSM(encoder.embed_dim, action_dim, cfg.deter, cfg.groups, cfg.classes, cfg.units)
+        decoder = Decoder(obs_space, rssm.feat_dim, cfg.units, cfg.layers)
         return cls(encoder, decoder, rssm, cfg.units, cfg.layers)
 
-    def loss(self, batch: dict, free_nats: float, betas: tuple) -> tuple:
+    def loss(self, batch: dict, free_nats: float = 1.0, betas: tuple = (1.0, 0.5, 0.1)) -> tuple:
         """One replay batch {obs: {key: (B, T, ...)}, action (B, T, A) previous actions, reward (B, T),
         is_first (B, T), is_terminal (B, T)} -> (scalar loss, {name: detached scalar tensor}, posterior
         states). The stats stay tensors (no .item()), so a torch.compile'd loss is one graph."""
@@ -691,23 +683,8 @@ def actor_critic_losses(feat: torch.Tensor, logp: torch.Tensor, entropy: torch.T
     return actor_loss, critic_loss, stats
 
 
-def replay_lambda_returns(reward: torch.Tensor, is_terminal: torch.Tensor, is_first: torch.Tensor,
-                          value: torch.Tensor, gamma: float, lam: float) -> tuple:
-    """λ-returns along replayed sequences, all (B, T): row t holds r_t, terminal_t, first_t and v(s_t).
-
-    R_t = r_{t+1} + γ (1 - terminal_{t+1}) ((1 - λ) v_{t+1} + λ R_{t+1}) for t < T - 1, bootstrapped with
-    R_{T-1} = v_{T-1}; where an episode starts at t + 1 the recursion is cut (R_t := v_t, masked out).
-    -> (returns (B, T - 1), mask (B, T - 1) of the steps with a real target)."""
-    out, ret = [], value[:, -1]
-    for t in reversed(range(reward.shape[1] - 1)):
-        nxt = reward[:, t + 1] + gamma * (1 - is_terminal[:, t + 1]) * ((1 - lam) * value[:, t + 1] + lam * ret)
-        ret = torch.where(is_first[:, t + 1] > 0, value[:, t], nxt)
-        out.append(ret)
-    return torch.stack(out[::-1], 1), 1 - is_first[:, 1:]
-
-
 @torch.no_grad()
-def ema_update(slow: nn.Module, fast: nn.Module, rate: float) -> None:
+def ema_update(slow: nn.Module, fast: nn.Module, rate: float = 0.02) -> None:
     """slow <- (1 - rate) slow + rate fast (DreamerV3 slow critic, rate 0.02 every update)."""
     torch._foreach_lerp_(list(slow.parameters()), list(fast.parameters()), rate)  # one call for all tensors
 
@@ -783,6 +760,9 @@ def make_row(obs, prev_action: np.ndarray, reward: np.ndarray, is_first: np.ndar
     return row
 
 
+WM_CLIP, AC_CLIP = 1000.0, 100.0  # DreamerV3: gradient-norm clips of the world model, of the actor and the critic
+
+
 class Agent:
     """World model + actor + critic + slow critic + optimisers, and the update that trains them."""
 
@@ -790,10 +770,10 @@ class Agent:
         self.cfg, self.device, self.obs_space, self.num_actions = cfg, device, obs_space, num_actions
         self.wm = WorldModel.for_space(obs_space, num_actions, cfg).to(device)
         feat = self.wm.rssm.feat_dim
-        self.actor = Actor(feat, num_actions, cfg.units, cfg.layers, cfg.unimix).to(device)
+        self.actor = Actor(feat, num_actions, cfg.units, cfg.layers).to(device)
         self.critic = Critic(feat, cfg.units, cfg.layers).to(device)
         self.slow_critic = copy.deepcopy(self.critic).requires_grad_(False)
-        self.retnorm = ReturnNorm(cfg.retnorm_decay).to(device)
+        self.retnorm = ReturnNorm().to(device)
         # DreamerV3 optimiser settings: Adam, eps 1e-8 (model) / 1e-5 (actor, critic). fused: one kernel for
         # the whole step (the same update up to float rounding, ~3x cheaper than a per-op step here).
         self.opt_wm = torch.optim.Adam(self.wm.parameters(), cfg.wm_lr, eps=1e-8, fused=True)
@@ -856,60 +836,44 @@ class Agent:
         if self.cfg.imag_starts:  # our CPU saving: a random subset of the starts (DreamerV3 uses all)
             keep = torch.randperm(len(start["h"]), device=self.device)[:self.cfg.imag_starts]
             start, start_cont = {k: v[keep] for k, v in start.items()}, start_cont[keep]
-        replay = (states, batch) if self.cfg.repval else None
-        stats.update(self.guarded(lambda: self.update_actor_critic(start, start_cont, replay)))
+        stats.update(self.guarded(lambda: self.update_actor_critic(start, start_cont)))
         return {k: float(v) for k, v in stats.items()}
 
     def update_world_model(self, batch: dict) -> tuple:
         """One gradient step on RWM Eq. 2. -> ({name: scalar tensor}, detached posterior states (B, T, ...))."""
         cfg = self.cfg
-        loss, stats, states = self.wm_loss(batch, cfg.free_nats, (cfg.beta_pred, cfg.beta_dyn, cfg.beta_rep))
+        loss, stats, states = self.wm_loss(batch)  # DreamerV3's free bits and β (WorldModel.loss's defaults)
         check_finite(loss, "world model")
         self.opt_wm.zero_grad(set_to_none=True)
         backward_one_thread(loss)
-        nn.utils.clip_grad_norm_(self.wm.parameters(), cfg.wm_clip, foreach=True)
+        nn.utils.clip_grad_norm_(self.wm.parameters(), WM_CLIP, foreach=True)
         self.opt_wm.step()
         return stats, states
 
-    def update_actor_critic(self, start: dict, start_cont: torch.Tensor, replay: tuple = None) -> dict:
+    def update_actor_critic(self, start: dict, start_cont: torch.Tensor) -> dict:
         """Imagine H steps from `start` with the actor (`imagined_losses`), then one actor and one critic
-        step and the slow critic's EMA. start_cont (N,): 1 - is_terminal of each start. replay: optional
-        (posterior states (B, T, ...), batch) for the replayed-return critic loss (cfg.repval).
-        -> {name: scalar tensor}."""
-        cfg = self.cfg
-        actor_loss, critic_loss, stats = self.ac_losses(start, start_cont, replay)
+        step and the slow critic's EMA. start_cont (N,): 1 - is_terminal of each start. -> {name: scalar tensor}."""
+        actor_loss, critic_loss, stats = self.ac_losses(start, start_cont)
         check_finite(actor_loss, "actor")
         check_finite(critic_loss, "critic")
         for opt in (self.opt_actor, self.opt_critic):
             opt.zero_grad(set_to_none=True)
         backward_one_thread(actor_loss + critic_loss)  # disjoint parameters: each gets its own loss's gradient
         for opt, net in ((self.opt_actor, self.actor), (self.opt_critic, self.critic)):
-            nn.utils.clip_grad_norm_(net.parameters(), cfg.ac_clip, foreach=True)
+            nn.utils.clip_grad_norm_(net.parameters(), AC_CLIP, foreach=True)
             opt.step()
-        ema_update(self.slow_critic, self.critic, cfg.slow_critic_rate)
+        ema_update(self.slow_critic, self.critic)
         return stats
 
-    def imagined_losses(self, start: dict, start_cont: torch.Tensor, replay: tuple = None) -> tuple:
+    def imagined_losses(self, start: dict, start_cont: torch.Tensor) -> tuple:
         """The forward half of `update_actor_critic`: imagination from `start` ({'h': (N, deter), 'z': (N, stoch)}),
-        then the actor and critic losses (plus the replayed-return critic term if `replay`). The actor only
-        needs sample(feat) and logp_entropy(feat, action). -> (actor loss, critic loss, {name: scalar tensor})."""
-        cfg = self.cfg
-        feat, action, reward, cont = self.wm.imagine(start, self.actor.sample, cfg.horizon,
-                                                     cfg.imag_cont == "mode")  # (H+1, N, F), ...
+        then the actor and critic losses (DreamerV3's γ, λ, η and slow-critic weight: actor_critic_losses's
+        defaults). -> (actor loss, critic loss, {name: scalar tensor})."""
+        feat, action, reward, cont = self.wm.imagine(start, self.actor.sample, self.cfg.horizon,
+                                                     self.cfg.imag_cont == "mode")  # (H + 1, N, F), (H, N, A), (H, N), (H, N)
         logp, entropy = self.actor.logp_entropy(feat[:-1], action)  # (H, N) with actor gradients
-        actor_loss, critic_loss, stats = actor_critic_losses(
-            feat, logp, entropy, reward, cont, self.critic, self.slow_critic, self.retnorm,
-            cfg.gamma, cfg.lam, cfg.entropy, cfg.slow_critic_reg, start_cont)
-        if replay is not None:  # not in the DreamerV3 paper; its later code trains the critic on replay too
-            states, batch = replay
-            logits = self.critic(self.wm.rssm.feat(states))  # (B, T, K)
-            with torch.no_grad():
-                ret, mask = replay_lambda_returns(batch["reward"], batch["is_terminal"], batch["is_first"],
-                                                  self.critic.twohot.mean(logits), cfg.gamma, cfg.lam)
-            repval = (mask * self.critic.twohot.loss(logits[:, :-1], ret)).sum() / mask.sum().clamp(min=1)
-            critic_loss = critic_loss + cfg.repval * repval
-            stats["repval"] = repval.detach()
-        return actor_loss, critic_loss, stats
+        return actor_critic_losses(feat, logp, entropy, reward, cont, self.critic, self.slow_critic, self.retnorm,
+                                   start_cont=start_cont)
 
 
 # --compile: each loss's forward and backward become fused C++ kernels; fallback_random keeps eager's
@@ -1259,14 +1223,15 @@ def plot_returns(csv_path: str, png_path: str, title: str) -> None:
     plt.close(fig)
 
 
-def plot_open_loop(agent: Agent, cfg: Config, png_path: str, max_len: int = 100) -> None:
-    """Decoded open-loop imagination against reality on a held-out episode: one panel per vector
-    dimension (first 8), a truth/prediction frame pair per image key, per-step accuracy per id key."""
+def plot_open_loop(agent: Agent, cfg: Config, png_path: str, max_len: int = 100, context: int = 5) -> None:
+    """Decoded open-loop imagination against reality on a held-out episode (observed for `context` steps,
+    then imagined with the real actions): one panel per vector dimension (first 8), a truth/prediction
+    frame pair per image key, per-step accuracy per id key."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     seq, _ = collect_episode(agent, cfg, seed=heldout_seed(cfg, 10_000), max_len=max_len)
-    ctx = min(cfg.open_loop_context, len(seq["is_first"]) - 1)
+    ctx = min(context, len(seq["is_first"]) - 1)
     pred = open_loop_prediction(agent.wm, seq, agent.obs_space, ctx)
     panels = []
     for key, sp in space_dict(agent.obs_space).items():

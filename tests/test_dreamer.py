@@ -22,7 +22,7 @@ torch.set_num_threads(1)
 def tiny(**kw) -> dl.Config:
     """A config small enough for a few-second run."""
     base = dict(deter=32, units=32, groups=4, classes=4, batch_size=4, seq_len=8, prefill=64, train_ratio=16,
-                horizon=5, log_every=50, ckpt_every=10_000, quiet=True, open_loop_context=3)
+                horizon=5, log_every=50, ckpt_every=10_000, quiet=True)
     return dl.Config(**{**base, **kw})
 
 
@@ -121,37 +121,6 @@ def test_lambda_returns_hand_computed():
     # no terminal: R_2 = 3 + .9 * 4 = 6.6, R_1 = 2 + .9 (1 + 3.3) = 5.87, R_0 = 1 + .9 (.5 + 2.935)
     ret = dl.lambda_returns(reward, torch.ones(3, 1), value, gamma, lam)
     assert torch.allclose(ret[:, 0], torch.tensor([4.0915, 5.87, 6.6]))
-
-
-def test_replay_lambda_returns_hand_computed_and_cut_at_episode_starts():
-    gamma, lam = 0.5, 1.0
-    reward, value, zeros = torch.tensor([[0.0, 1.0, 2.0]]), torch.tensor([[10.0, 20.0, 30.0]]), torch.zeros(1, 3)
-    ret, mask = dl.replay_lambda_returns(reward, zeros, zeros, value, gamma, lam)
-    assert torch.allclose(ret, torch.tensor([[1 + 0.5 * (2 + 0.5 * 30), 2 + 0.5 * 30]])) and mask.all()
-    first = torch.tensor([[0.0, 0.0, 1.0]])  # a new episode at t = 2: R_1 := v_1, masked; R_0 bootstraps on it
-    ret, mask = dl.replay_lambda_returns(reward, zeros, first, value, gamma, lam)
-    assert torch.allclose(ret, torch.tensor([[1 + 0.5 * 20, 20.0]])) and mask.tolist() == [[1.0, 0.0]]
-    term = torch.tensor([[0.0, 1.0, 0.0]])  # s_1 terminal: R_0 = r_1 only
-    ret, _ = dl.replay_lambda_returns(reward, term, first, value, gamma, lam)
-    assert ret[0, 0] == 1.0
-
-
-def test_replay_value_loss_is_logged_and_changes_the_critic_step():
-    env = dl.make_env("CartPole-v1")
-    replay = dl.Replay(64, 1, np.random.default_rng(0))
-    for t in range(20):
-        replay.add(dl.make_row(np.zeros((1, 4), np.float32), np.zeros(1, int), np.ones(1), np.array([t == 0]),
-                               np.zeros(1, bool), 2))
-    batch = dl.to_torch(replay.sample(4, 8), env.observation_space, "cpu")
-    critics, stats = [], []
-    for repval in (0.0, 0.3):  # same seed, same batch: only the replay-return term differs
-        torch.manual_seed(0)
-        agent = dl.Agent(env.observation_space, 2, tiny(repval=repval), torch.device("cpu"))
-        stats.append(agent.update(batch))
-        critics.append([p.detach().clone() for p in agent.critic.parameters()])
-    assert "repval" not in stats[0] and stats[1]["repval"] > 0
-    assert stats[0]["actor"] == stats[1]["actor"]  # the actor's step is untouched
-    assert any(not torch.equal(a, b) for a, b in zip(*critics))
 
 
 def test_actor_critic_losses_push_towards_better_action():
@@ -365,7 +334,7 @@ def test_world_model_loss_falls_on_fixed_cartpole_batch():
     assert batch["is_terminal"].sum() > 0  # the batch holds episode ends
     history = []
     for _ in range(200):
-        loss, parts, _ = agent.wm.loss(batch, cfg.free_nats, (1.0, 0.5, 0.1))
+        loss, parts, _ = agent.wm.loss(batch, 1.0, (1.0, 0.5, 0.1))
         agent.opt_wm.zero_grad()
         loss.backward()
         agent.opt_wm.step()
@@ -614,7 +583,7 @@ def test_imagination_from_a_subset_of_starts():
     cfg = tiny(imag_starts=5)
     agent = dl.Agent(env.observation_space, 2, cfg, torch.device("cpu"))
     seen = []
-    agent.update_actor_critic = lambda start, start_cont, replay=None: seen.append(start["h"].shape) or {}
+    agent.update_actor_critic = lambda start, start_cont: seen.append(start["h"].shape) or {}
     rows = [dl.make_row(np.zeros((1, 4), np.float32), np.zeros(1, int), np.ones(1), np.array([t == 0]),
                         np.zeros(1, bool), 2) for t in range(cfg.seq_len)]
     replay = dl.Replay(64, 1, np.random.default_rng(0))
@@ -702,7 +671,7 @@ def test_nan_loss_stops_with_step_and_keeps_checkpoint(tmp_path, monkeypatch):
 
 
 def test_cli_parses_every_config_field():
-    cfg = dl.parse_config(["--steps", "7", "--no-plots", "--train_ratio", "2.5", "--env", "X"])
+    cfg = dl.parse_config(["--steps", "7", "--no-plots", "--train-ratio", "2.5", "--env", "X"])
     assert (cfg.steps, cfg.plots, cfg.train_ratio, cfg.env) == (7, False, 2.5, "X")
     helps = dl._field_help()
     assert set(helps) == {f.name for f in dataclasses.fields(dl.Config)}  # every flag explained
@@ -714,14 +683,14 @@ def test_per_env_defaults_fill_only_the_flags_not_given_and_help_prints_them(cap
         assert all(getattr(cfg, k) == v for k, v in kv.items()), env
         key = next(iter(kv))
         other = {float: 3.5, int: 3, str: "mode"}[type(kv[key])]
-        assert getattr(dl.parse_config(["--env", env, f"--{key}", str(other)]), key) == other  # the flag wins
+        assert getattr(dl.parse_config(["--env", env, f"--{dl.flag(key)}", str(other)]), key) == other  # the flag wins
     cfg = dl.parse_config(["--env", "Acrobot-v1"])  # no entry: the dataclass defaults
     assert cfg.train_ratio == dl.Config.train_ratio and cfg.imag_cont == dl.Config.imag_cont
     with pytest.raises(SystemExit):
         dl.parse_config(["--help"])
     help_text = " ".join(capsys.readouterr().out.split())
     for env, (kv, why) in dl.ENV_DEFAULTS.items():
-        assert " ".join(f"--{k} {v}" for k, v in kv.items()) in help_text
+        assert " ".join(f"--{dl.flag(k)} {v}" for k, v in kv.items()) in help_text
         assert " ".join(why.split()) in help_text
         for k, v in kv.items():
             assert f"{env}: {v}" in help_text  # in the flag's own help line too
