@@ -1,18 +1,22 @@
-"""dreamer_lite: a compact DreamerV3 (Hafner et al., "Mastering Diverse Domains through World Models").
+"""dreamer_lite: a compact DreamerV3 (Hafner et al. 2023, "Mastering Diverse Domains through World Models").
 
-DreamerV3 is the backbone and the main baseline of the RWM paper; its world-model losses are the RWM
-paper's Eq. 2-5 (*Embodied Graph: a Relational World Model*, Section 3.1). Everything is in this file:
-symlog and two-hot (DreamerV3 "Robust predictions"), the RSSM with categorical latents ("World model
-learning"), KL balancing with free bits (RWM Eq. 4-5), the actor-critic trained in imagination
-("Actor critic learning") and the replay/train-ratio loop. `rwm.py` imports the RSSM, the heads, the
-losses and the actor-critic update from here; none of them reads a config or global state:
-  RSSM (any embedding in), WorldModel(encoder, decoder, rssm, ...) with .loss and .imagine, kl_losses,
-  TwoHot, symlog/symexp, mlp, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
+DreamerV3 is the backbone and the main baseline of the RWM paper (*Embodied Graph: a Relational World
+Model*): its world-model losses are the RWM paper's Eq. 2-5 (Section 3.1). The file follows DreamerV3's
+method section: symlog and two-hot ("Robust predictions") -> the RSSM ("World model learning"; RWM 3.1)
+-> encoders, decoders and heads -> the world-model losses (RWM Eq. 2-5: `kl_losses`, `WorldModel.loss`)
+-> the actor-critic in imagination ("Actor critic learning": `lambda_returns`, `ReturnNorm`,
+`actor_critic_losses`) -> replay -> the agent (`Agent.update`) -> the training loop (`train`) ->
+evaluation -> reporting (plots, RWM Table 1) -> profile tooling -> main.
+
+The core pieces need only numpy/torch and their arguments (no config, no globals), and rwm.py imports
+them: symlog/symexp, TwoHot, mlp, RSSM (any embedding in), WorldModel(encoder, decoder, rssm, ...) with
+.loss and .imagine, kl_losses, lambda_returns, ReturnNorm, Actor, Critic, actor_critic_losses, ema_update.
 
 Run:  python dreamer_lite.py --env CartPole-v1  (its defaults: imagined continue probabilities, 3x learning rates)
       python dreamer_lite.py --env VoxelMine-v0 --task diamond --steps 40000 --ladder-episodes 200  (a Table 1 row)
       python dreamer_lite.py --env CartPole-v1 --profile 30 --threads 2  (where one update's time goes)
 """
+
 import argparse
 import collections
 import copy
@@ -34,6 +38,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from tqdm import tqdm
 
 
 # -- config ----------------------------------------------------------------------------------------
@@ -130,48 +135,29 @@ def parse_config(argv=None) -> Config:
     return Config(**{**env_defaults, **given})
 
 
-# -- env factory -----------------------------------------------------------------------------------
-def make_env(env_id: str, task: str = "stone") -> gym.Env:
-    """One env. VoxelMine needs envs.py (imported only here so CartPole works without it)."""
-    kwargs = {}
-    if env_id.startswith("VoxelMine"):
-        import envs  # noqa: F401  registers VoxelMine-v0
-        kwargs["task"] = task
-    try:
-        return gym.make(env_id, **kwargs)
-    except gym.error.Error as e:
-        raise ValueError(f"Cannot make env {env_id!r}: {e}") from None
-
-
-def train_seeds(cfg: Config, step: int) -> list:
-    """Reset seeds of the num_envs training envs at env step `step` (0, or where a resumed run goes
-    on). VoxelMine: training worlds only (envs.train_world; its later resets draw training worlds
-    themselves), never a tuning or evaluation world."""
+def validate(cfg: Config) -> None:
+    """Clear errors for impossible configs before any work."""
+    if cfg.steps <= 0 or cfg.num_envs <= 0 or cfg.batch_size <= 0 or cfg.seq_len <= 0 or cfg.horizon <= 0:
+        raise ValueError("steps, num_envs, batch_size, seq_len and horizon must be positive")
+    if cfg.replay_size // cfg.num_envs < cfg.seq_len:
+        raise ValueError("replay_size // num_envs must hold at least one sequence of seq_len")
+    if cfg.prefill < cfg.seq_len * cfg.num_envs:
+        raise ValueError(f"prefill ({cfg.prefill}) must cover one sequence per env (seq_len * num_envs = "
+                         f"{cfg.seq_len * cfg.num_envs}) so that the first update has data")
+    if cfg.imag_cont not in ("mode", "prob"):
+        raise ValueError(f"imag_cont must be mode or prob, got {cfg.imag_cont!r}")
+    if cfg.ladder_episodes and not cfg.env.startswith("VoxelMine"):
+        raise ValueError(f"ladder_episodes (RWM Table 1) needs a VoxelMine env, got {cfg.env}")
     if cfg.env.startswith("VoxelMine"):
         import envs
-        return [envs.train_world(cfg.seed, step + i) for i in range(cfg.num_envs)]
-    return [cfg.seed + 1_000_003 * step + i for i in range(cfg.num_envs)]
+        envs.check_eval_worlds(cfg.ladder_seed, "ladder_seed")
+    if (min(cfg.train_ratio, cfg.imag_starts, cfg.eval_every, cfg.ladder_episodes, cfg.profile) < 0
+            or min(cfg.layers, cfg.eval_episodes) < 1):
+        raise ValueError("train_ratio, imag_starts, eval_every, ladder_episodes and profile must be >= 0, "
+                         "layers and eval_episodes >= 1")
 
 
-def heldout_seed(cfg: Config, i: int) -> int:
-    """Seed of the i-th held-out episode of greedy evaluation and plots (never a training seed).
-    VoxelMine: a tuning world (envs.TUNE_WORLDS), so the Table 1 worlds stay unseen."""
-    if cfg.env.startswith("VoxelMine"):
-        import envs
-        return envs.TUNE_WORLDS[(100 * cfg.seed + i) % len(envs.TUNE_WORLDS)]
-    return 2 ** 20 + 100 * cfg.seed + i
-
-
-def make_vector_env(cfg: Config) -> gym.vector.VectorEnv:
-    """cfg.num_envs copies in a SyncVectorEnv; auto-reset on the step after an episode ends."""
-    envs = gym.vector.SyncVectorEnv([lambda: make_env(cfg.env, cfg.task) for _ in range(cfg.num_envs)],
-                                    autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
-    if not isinstance(envs.single_action_space, gym.spaces.Discrete):
-        raise ValueError(f"Discrete actions only: {cfg.env} has action space {envs.single_action_space}")
-    return envs
-
-
-# -- symlog and two-hot (DreamerV3 "Robust predictions") ------------------------------------------
+# -- symlog and two-hot (DreamerV3 "Robust predictions") -------------------------------------------
 def symlog(x: torch.Tensor) -> torch.Tensor:
     """DreamerV3: symlog(x) = sign(x) ln(|x| + 1)."""
     return torch.sign(x) * torch.log1p(torch.abs(x))
@@ -187,7 +173,7 @@ class TwoHot:
 
     DreamerV3: the network outputs logits over the bins; the prediction is symexp(softmax(logits) . B)
     and the loss is the cross-entropy against twohot(symlog(y)). Stateless apart from the bin values.
-    """
+    Copies out with symlog and symexp."""
 
     def __init__(self, num_bins: int = 255, low: float = -20.0, high: float = 20.0):
         self.bins = torch.linspace(low, high, num_bins)  # (K,) in symlog space
@@ -217,7 +203,7 @@ class TwoHot:
         return -(self.encode(y) * logits.log_softmax(-1)).sum(-1)
 
 
-# -- networks --------------------------------------------------------------------------------------
+# -- RSSM (DreamerV3 "World model learning"; RWM Section 3.1) --------------------------------------
 def mlp(inp: int, out: int, units: int, layers: int, zero_out: bool = False) -> nn.Sequential:
     """`layers` x (Linear, LayerNorm, SiLU) then a Linear output (DreamerV3 uses LayerNorm + SiLU).
 
@@ -251,6 +237,110 @@ def sample_onehot(probs: torch.Tensor, u: torch.Tensor = None) -> torch.Tensor:
     return onehot + probs - probs.detach()  # value: one-hot; gradient: d probs
 
 
+class RSSM(nn.Module):
+    """Recurrent state-space model (DreamerV3 "World model learning"; RWM Section 3.1).
+
+    Sequence model h_t = f(h_{t-1}, z_{t-1}, a_{t-1}) (a GRU), posterior q(z_t | h_t, x_t) from any
+    embedding vector of x_t (so rwm.py can feed graph embeddings), prior p(z_t | h_t). z_t is
+    `groups` one-hot categoricals of `classes` classes with 1% unimix and straight-through samples.
+    The state is a dict {'h': (N, deter), 'z': (N, groups * classes)}; the feature is cat(h, z), (N, F)
+    with F = feat_dim = deter + groups * classes. Inputs: embed_dim E of the observation embedding,
+    action_dim A of the action vectors. Copies out with mlp, categorical_probs and sample_onehot (above);
+    needs only torch."""
+
+    def __init__(self, embed_dim: int, action_dim: int, deter: int = 256, groups: int = 16,
+                 classes: int = 16, units: int = 256, unimix: float = 0.01):
+        super().__init__()
+        self.deter, self.groups, self.classes, self.unimix = deter, groups, classes, unimix
+        self.stoch = groups * classes
+        self.feat_dim = deter + self.stoch
+        self.inp = nn.Sequential(nn.Linear(self.stoch + action_dim, units), nn.LayerNorm(units), nn.SiLU())
+        self.gru = nn.GRUCell(units, deter)  # a plain GRU cell; DreamerV3 uses a LayerNorm GRU variant
+        self.prior_net = mlp(deter, self.stoch, units, 1)
+        self.post_net = mlp(deter + embed_dim, self.stoch, units, 1)
+
+    def initial(self, n: int, device=None) -> dict:
+        """Zero state for n sequences (DreamerV3 learns it; zeros is the common simpler choice)."""
+        return {"h": torch.zeros(n, self.deter, device=device), "z": torch.zeros(n, self.stoch, device=device)}
+
+    def sample(self, logits: torch.Tensor, u: torch.Tensor = None) -> torch.Tensor:
+        """(N, groups * classes) logits -> (N, groups * classes) straight-through one-hot sample.
+        u: optional (N, groups, 1) uniform draws (sample_onehot)."""
+        probs = categorical_probs(logits.reshape(-1, self.groups, self.classes), self.unimix)
+        return sample_onehot(probs, u).reshape(logits.shape)
+
+    def img_step(self, state: dict, action: torch.Tensor) -> tuple:
+        """Prior step: (state at t-1, (N, A) a_{t-1}) -> (state at t with z ~ p(z|h), prior logits)."""
+        h = self.gru(self.inp(torch.cat([state["z"], action], -1)), state["h"])  # RWM 3.1: h_t = f(h, z, a)
+        logits = self.prior_net(h)  # (N, stoch) RWM 3.1: dynamics predictor p(z_t | h_t)
+        return {"h": h, "z": self.sample(logits)}, logits
+
+    def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
+                state: dict = None, prior: bool = True) -> tuple:
+        """Posterior roll over a sequence.
+
+        embed (B, T, E) embeddings of x_t; action (B, T, A) the action a_{t-1} that led to x_t;
+        is_first (B, T) 1 where an episode starts (the state and previous action are reset there).
+        Returns (states {'h': (B, T, deter), 'z': (B, T, stoch)}, post logits (B, T, stoch),
+        prior logits (B, T, stoch), or None with prior=False, as acting needs no prior).
+
+        The same steps as img_step plus the posterior, with every part that does not depend on the
+        recurrence taken out of the time loop (few, larger ops; the same sums up to float rounding):
+        the action half of the input layer and the embedding half of the posterior's first layer are
+        computed for all T at once, the prior logits after the loop, and the uniform draws of the T
+        samples in one call (the same numbers as T calls)."""
+        B, T = embed.shape[:2]
+        state = state or self.initial(B, embed.device)
+        keep = (1.0 - is_first.float()).unsqueeze(-1)  # (B, T, 1) 0 where the state and action are reset
+        resets = is_first.bool().any(0).tolist()  # T flags: does any sequence start at t
+        inp, post1 = self.inp[0], self.post_net[0]  # Linear(stoch + A, U), Linear(deter + E, U)
+        w_z, w_h = inp.weight[:, :self.stoch].t(), post1.weight[:, :self.deter].t()  # (stoch, U), (deter, U)
+        a_in = F.linear(action * keep, inp.weight[:, self.stoch:], inp.bias).unbind(1)  # T x (B, U)
+        e_post = F.linear(embed, post1.weight[:, self.deter:], post1.bias).unbind(1)  # T x (B, U)
+        noise = torch.rand(T, B, self.groups, 1, device=embed.device).unbind(0)  # T x (B, groups, 1)
+        inp_norm, inp_act = self.inp[1:]  # LayerNorm, SiLU
+        post_norm, post_act, post_out = self.post_net[1:]  # LayerNorm, SiLU, Linear
+        h, z, hs, zs, post = state["h"], state["z"], [], [], []
+        for t in range(T):  # the one unavoidable time loop
+            if resets[t]:
+                h, z = h * keep[:, t], z * keep[:, t]
+            x = inp_act(inp_norm(torch.addmm(a_in[t], z, w_z)))  # (B, U) SiLU(LN(W [z, a] + b))
+            h = self.gru(x, h)  # (B, deter) RWM 3.1: h_t = f(h_{t-1}, z_{t-1}, a_{t-1})
+            logits = post_out(post_act(post_norm(torch.addmm(e_post[t], h, w_h))))  # (B, stoch) RWM 3.1: q(z_t | h_t, x_t)
+            z = self.sample(logits, noise[t])
+            hs.append(h)
+            zs.append(z)
+            post.append(logits)
+        h = torch.stack(hs, 1)  # (B, T, deter)
+        return {"h": h, "z": torch.stack(zs, 1)}, torch.stack(post, 1), self.prior_net(h) if prior else None
+
+    def obs_step(self, state: dict, action: torch.Tensor, embed: torch.Tensor, is_first: torch.Tensor) -> dict:
+        """One posterior step for acting: (N, ...) inputs as in `observe` without the time axis."""
+        states, _, _ = self.observe(embed[:, None], action[:, None], is_first[:, None], state, prior=False)
+        return {k: v[:, 0] for k, v in states.items()}
+
+    def imagine(self, start: dict, policy: Callable, horizon: int) -> tuple:
+        """Roll the prior `horizon` steps from `start` ({'h': (N, deter), 'z': (N, stoch)}).
+
+        policy(feat (N, F)) -> (N, A) action vector fed to the sequence model (one-hot for a
+        Discrete actor; rwm.py may feed a chosen candidate's attributes). Returns features
+        (H + 1, N, F) including the start, and actions (H, N, A). Run under torch.no_grad(): the
+        actor's gradient comes from re-scoring these actions (REINFORCE), not through the model."""
+        state, feats, actions = start, [self.feat(start)], []
+        for _ in range(horizon):
+            a = policy(feats[-1])
+            state, _ = self.img_step(state, a)
+            feats.append(self.feat(state))
+            actions.append(a)
+        return torch.stack(feats), torch.stack(actions)
+
+    @staticmethod
+    def feat(state: dict) -> torch.Tensor:
+        """(..., deter), (..., stoch) -> (..., F) the model state cat(h, z) that all heads read."""
+        return torch.cat([state["h"], state["z"]], -1)
+
+
+# -- encoders and decoders (DreamerV3: symlog vectors, CNN images; block ids are ours) -------------
 def obs_kind(space: gym.Space) -> str:
     """How one observation entry is encoded (our rule; DreamerV3 only has vectors and images):
     'image': uint8 HxWxC Box with C in (1, 3, 4) and high 255; 'ids': Discrete, or an integer Box of
@@ -399,114 +489,14 @@ class Decoder(nn.Module):
         return total
 
 
-class RSSM(nn.Module):
-    """Recurrent state-space model (DreamerV3 "World model learning"; RWM Section 3.1).
-
-    Sequence model h_t = f(h_{t-1}, z_{t-1}, a_{t-1}) (a GRU), posterior q(z_t | h_t, x_t) from any
-    embedding vector of x_t (so rwm.py can feed graph embeddings), prior p(z_t | h_t). z_t is
-    `groups` one-hot categoricals of `classes` classes with 1% unimix and straight-through samples.
-    The state is a dict {'h': (N, deter), 'z': (N, groups * classes)}; the feature is cat(h, z)."""
-
-    def __init__(self, embed_dim: int, action_dim: int, deter: int = 256, groups: int = 16,
-                 classes: int = 16, units: int = 256, unimix: float = 0.01):
-        super().__init__()
-        self.deter, self.groups, self.classes, self.unimix = deter, groups, classes, unimix
-        self.stoch = groups * classes
-        self.feat_dim = deter + self.stoch
-        self.inp = nn.Sequential(nn.Linear(self.stoch + action_dim, units), nn.LayerNorm(units), nn.SiLU())
-        self.gru = nn.GRUCell(units, deter)  # a plain GRU cell; DreamerV3 uses a LayerNorm GRU variant
-        self.prior_net = mlp(deter, self.stoch, units, 1)
-        self.post_net = mlp(deter + embed_dim, self.stoch, units, 1)
-
-    def initial(self, n: int, device=None) -> dict:
-        """Zero state for n sequences (DreamerV3 learns it; zeros is the common simpler choice)."""
-        return {"h": torch.zeros(n, self.deter, device=device), "z": torch.zeros(n, self.stoch, device=device)}
-
-    def sample(self, logits: torch.Tensor, u: torch.Tensor = None) -> torch.Tensor:
-        """(N, groups * classes) logits -> (N, groups * classes) straight-through one-hot sample.
-        u: optional (N, groups, 1) uniform draws (sample_onehot)."""
-        probs = categorical_probs(logits.reshape(-1, self.groups, self.classes), self.unimix)
-        return sample_onehot(probs, u).reshape(logits.shape)
-
-    def img_step(self, state: dict, action: torch.Tensor) -> tuple:
-        """Prior step: (state at t-1, (N, A) a_{t-1}) -> (state at t with z ~ p(z|h), prior logits)."""
-        h = self.gru(self.inp(torch.cat([state["z"], action], -1)), state["h"])  # RWM 3.1: h_t = f(h, z, a)
-        logits = self.prior_net(h)  # (N, stoch) RWM 3.1: dynamics predictor p(z_t | h_t)
-        return {"h": h, "z": self.sample(logits)}, logits
-
-    def observe(self, embed: torch.Tensor, action: torch.Tensor, is_first: torch.Tensor,
-                state: dict = None, prior: bool = True) -> tuple:
-        """Posterior roll over a sequence.
-
-        embed (B, T, E) embeddings of x_t; action (B, T, A) the action a_{t-1} that led to x_t;
-        is_first (B, T) 1 where an episode starts (the state and previous action are reset there).
-        Returns (states {'h': (B, T, deter), 'z': (B, T, stoch)}, post logits (B, T, stoch),
-        prior logits (B, T, stoch), or None with prior=False, as acting needs no prior).
-
-        The same steps as img_step plus the posterior, with every part that does not depend on the
-        recurrence taken out of the time loop (few, larger ops; the same sums up to float rounding):
-        the action half of the input layer and the embedding half of the posterior's first layer are
-        computed for all T at once, the prior logits after the loop, and the uniform draws of the T
-        samples in one call (the same numbers as T calls)."""
-        B, T = embed.shape[:2]
-        state = state or self.initial(B, embed.device)
-        keep = (1.0 - is_first.float()).unsqueeze(-1)  # (B, T, 1) 0 where the state and action are reset
-        resets = is_first.bool().any(0).tolist()  # T flags: does any sequence start at t
-        inp, post1 = self.inp[0], self.post_net[0]  # Linear(stoch + A, U), Linear(deter + E, U)
-        w_z, w_h = inp.weight[:, :self.stoch].t(), post1.weight[:, :self.deter].t()  # (stoch, U), (deter, U)
-        a_in = F.linear(action * keep, inp.weight[:, self.stoch:], inp.bias).unbind(1)  # T x (B, U)
-        e_post = F.linear(embed, post1.weight[:, self.deter:], post1.bias).unbind(1)  # T x (B, U)
-        noise = torch.rand(T, B, self.groups, 1, device=embed.device).unbind(0)  # T x (B, groups, 1)
-        inp_norm, inp_act = self.inp[1:]  # LayerNorm, SiLU
-        post_norm, post_act, post_out = self.post_net[1:]  # LayerNorm, SiLU, Linear
-        h, z, hs, zs, post = state["h"], state["z"], [], [], []
-        for t in range(T):  # the one unavoidable time loop
-            if resets[t]:
-                h, z = h * keep[:, t], z * keep[:, t]
-            x = inp_act(inp_norm(torch.addmm(a_in[t], z, w_z)))  # (B, U) SiLU(LN(W [z, a] + b))
-            h = self.gru(x, h)  # (B, deter) RWM 3.1: h_t = f(h_{t-1}, z_{t-1}, a_{t-1})
-            logits = post_out(post_act(post_norm(torch.addmm(e_post[t], h, w_h))))  # (B, stoch) RWM 3.1: q(z_t | h_t, x_t)
-            z = self.sample(logits, noise[t])
-            hs.append(h)
-            zs.append(z)
-            post.append(logits)
-        h = torch.stack(hs, 1)  # (B, T, deter)
-        return {"h": h, "z": torch.stack(zs, 1)}, torch.stack(post, 1), self.prior_net(h) if prior else None
-
-    def obs_step(self, state: dict, action: torch.Tensor, embed: torch.Tensor, is_first: torch.Tensor) -> dict:
-        """One posterior step for acting: (N, ...) inputs as in `observe` without the time axis."""
-        states, _, _ = self.observe(embed[:, None], action[:, None], is_first[:, None], state, prior=False)
-        return {k: v[:, 0] for k, v in states.items()}
-
-    def imagine(self, start: dict, policy: Callable, horizon: int) -> tuple:
-        """Roll the prior `horizon` steps from `start` ({'h': (N, deter), 'z': (N, stoch)}).
-
-        policy(feat (N, F)) -> (N, A) action vector fed to the sequence model (one-hot for a
-        Discrete actor; rwm.py may feed a chosen candidate's attributes). Returns features
-        (H + 1, N, F) including the start, and actions (H, N, A). Run under torch.no_grad(): the
-        actor's gradient comes from re-scoring these actions (REINFORCE), not through the model."""
-        state, feats, actions = start, [self.feat(start)], []
-        for _ in range(horizon):
-            a = policy(feats[-1])
-            state, _ = self.img_step(state, a)
-            feats.append(self.feat(state))
-            actions.append(a)
-        return torch.stack(feats), torch.stack(actions)
-
-    @staticmethod
-    def feat(state: dict) -> torch.Tensor:
-        """(..., deter), (..., stoch) -> (..., F) the model state cat(h, z) that all heads read."""
-        return torch.cat([state["h"], state["z"]], -1)
-
-
-# -- world-model losses (RWM Eq. 2-5) --------------------------------------------------------------
+# -- world model: reward and continue heads, losses (RWM Eq. 2-5) ----------------------------------
 def kl_losses(post_logits: torch.Tensor, prior_logits: torch.Tensor, groups: int, unimix: float = 0.01,
               free_nats: float = 1.0) -> tuple:
     """KL balancing with free bits: (..., stoch) posterior and prior logits -> (L_dyn, L_rep), each (...).
 
     Both losses have the value KL[q || p]; they differ only in where the gradient stops, so the two
     distributions and their logs are computed once and each loss detaches its own half. Below `free_nats`
-    each loss is the constant free_nats with zero gradient."""
+    each loss is the constant free_nats with zero gradient. Copies out with categorical_probs."""
     shape = (*post_logits.shape[:-1], groups, -1)
     q = categorical_probs(post_logits.reshape(shape), unimix)  # (..., groups, classes) posterior
     p = categorical_probs(prior_logits.reshape(shape), unimix)  # prior
@@ -544,7 +534,9 @@ class WorldModel(nn.Module):
     def loss(self, batch: dict, free_nats: float = 1.0, betas: tuple = (1.0, 0.5, 0.1)) -> tuple:
         """One replay batch {obs: {key: (B, T, ...)}, action (B, T, A) previous actions, reward (B, T),
         is_first (B, T), is_terminal (B, T)} -> (scalar loss, {name: detached scalar tensor}, posterior
-        states). The stats stay tensors (no .item()), so a torch.compile'd loss is one graph."""
+        states (B, T, ...)). free_nats: the free bits of Eq. 4-5; betas: (β_pred, β_dyn, β_rep) of Eq. 2,
+        DreamerV3's values by default. The stats stay tensors (no .item()), so a torch.compile'd loss is
+        one graph."""
         embed = self.encoder(batch["obs"])  # (B, T, E)
         states, post, prior = self.rssm.observe(embed, batch["action"], batch["is_first"])
         feat = self.rssm.feat(states)  # (B, T, F)
@@ -552,7 +544,7 @@ class WorldModel(nn.Module):
         l_rew = self.twohot.loss(self.reward(feat), batch["reward"])  # (B, T)
         l_con = F.binary_cross_entropy_with_logits(self.cont(feat)[..., 0], 1.0 - batch["is_terminal"],
                                                    reduction="none")  # (B, T)
-        l_dyn, l_rep = kl_losses(post, prior, self.rssm.groups, self.rssm.unimix, free_nats)
+        l_dyn, l_rep = kl_losses(post, prior, self.rssm.groups, self.rssm.unimix, free_nats)  # RWM Eq. 4, 5
         l_pred = l_dec + l_rew + l_con  # RWM Eq. 3: L_pred = L_obs + L_rew + L_con (L_graph in RWM)
         b_pred, b_dyn, b_rep = betas
         loss = (b_pred * l_pred + b_dyn * l_dyn + b_rep * l_rep).mean()  # RWM Eq. 2, mean over (B, T)
@@ -573,7 +565,7 @@ class WorldModel(nn.Module):
         return feat, action, reward, cont
 
 
-# -- actor-critic in imagination (DreamerV3 "Actor critic learning") --------------------------------
+# -- actor-critic in imagination (DreamerV3 "Actor critic learning") -------------------------------
 def lambda_returns(reward: torch.Tensor, cont: torch.Tensor, value: torch.Tensor, gamma: float,
                    lam: float) -> torch.Tensor:
     """λ-returns R_0..R_{H-1}: reward (H, N) r_1..r_H, cont (H, N) c_1..c_H, value (H + 1, N) v_0..v_H.
@@ -655,8 +647,10 @@ def actor_critic_losses(feat: torch.Tensor, logp: torch.Tensor, entropy: torch.T
 
     feat (H + 1, N, F) imagined features s_0..s_H; logp, entropy (H, N) log π(a_t|s_t) and H[π(.|s_t)]
     with gradients into the actor; reward, cont (H, N) predicted r_1..r_H and c_1..c_H; start_cont (N,)
-    c_0 = 1 - is_terminal of each start state (None: all 1). Updates retnorm.
-    Returns (actor loss, critic loss, {name: detached scalar tensor})."""
+    c_0 = 1 - is_terminal of each start state (None: all 1); critic, slow_critic: Critic; retnorm:
+    ReturnNorm, updated in place. Defaults: DreamerV3's γ, λ, entropy scale η and slow-critic weight.
+    Returns (actor loss, critic loss, {name: detached scalar tensor}). Copies out with lambda_returns,
+    ReturnNorm, Critic and TwoHot; needs only torch."""
     feat = feat.detach()
     logits = critic(feat)  # (H + 1, N, K), one forward serves the targets and the loss
     tw = critic.twohot
@@ -689,7 +683,7 @@ def ema_update(slow: nn.Module, fast: nn.Module, rate: float = 0.02) -> None:
     torch._foreach_lerp_(list(slow.parameters()), list(fast.parameters()), rate)  # one call for all tensors
 
 
-# -- training --------------------------------------------------------------------------------------
+# -- replay (DreamerV3: uniform replay of sequences) -----------------------------------------------
 class Replay:
     """Uniform replay of fixed-length sequences, one ring buffer column per parallel env.
 
@@ -731,6 +725,20 @@ class Replay:
                 self.data[k][:len(v)] = v
 
 
+def make_row(obs, prev_action: np.ndarray, reward: np.ndarray, is_first: np.ndarray, is_terminal: np.ndarray,
+             num_actions: int) -> dict:
+    """One replay row for N envs: obs (array or dict of arrays, leading N axis), prev_action (N,) ints
+    a_{t-1}, reward (N,) r_t, is_first (N,) bools, is_terminal (N,) bools -> {'obs/<key>': (N, ...),
+    'action': (N, A) one-hot (zero where is_first), 'reward', 'is_first', 'is_terminal': (N,) float32}."""
+    keep = ~np.asarray(is_first, bool)
+    row = {f"obs/{k}": np.asarray(v) for k, v in (obs.items() if isinstance(obs, dict) else [("obs", obs)])}
+    row["action"] = np.eye(num_actions, dtype=np.float32)[np.asarray(prev_action)] * keep[:, None]
+    row["reward"] = (np.asarray(reward) * keep).astype(np.float32)
+    row["is_first"] = (~keep).astype(np.float32)
+    row["is_terminal"] = np.asarray(is_terminal, np.float32)
+    return row
+
+
 def to_torch(rows: dict, obs_space: gym.Space, device) -> dict:
     """Replay/env arrays -> the tensors the model reads: {'obs': {key: tensor}, 'action', ...}.
 
@@ -746,20 +754,7 @@ def to_torch(rows: dict, obs_space: gym.Space, device) -> dict:
     return out
 
 
-def make_row(obs, prev_action: np.ndarray, reward: np.ndarray, is_first: np.ndarray, is_terminal: np.ndarray,
-             num_actions: int) -> dict:
-    """One replay row for N envs: obs (array or dict of arrays, leading N axis), prev_action (N,) ints
-    a_{t-1}, reward (N,) r_t, is_first (N,) bools, is_terminal (N,) bools -> {'obs/<key>': (N, ...),
-    'action': (N, A) one-hot (zero where is_first), 'reward', 'is_first', 'is_terminal': (N,) float32}."""
-    keep = ~np.asarray(is_first, bool)
-    row = {f"obs/{k}": np.asarray(v) for k, v in (obs.items() if isinstance(obs, dict) else [("obs", obs)])}
-    row["action"] = np.eye(num_actions, dtype=np.float32)[np.asarray(prev_action)] * keep[:, None]
-    row["reward"] = (np.asarray(reward) * keep).astype(np.float32)
-    row["is_first"] = (~keep).astype(np.float32)
-    row["is_terminal"] = np.asarray(is_terminal, np.float32)
-    return row
-
-
+# -- the agent: world model + actor-critic, and one update -----------------------------------------
 WM_CLIP, AC_CLIP = 1000.0, 100.0  # DreamerV3: gradient-norm clips of the world model, of the actor and the critic
 
 
@@ -786,32 +781,6 @@ class Agent:
             self.compiled = True
         elif cfg.compile:
             self.eager_fallback(compile_problem())
-
-    def eager_fallback(self, why: str) -> None:
-        """Give up on --compile: warn once and use the eager losses from now on (the same numbers)."""
-        warnings.warn(f"--compile: {why}; running the eager update instead (same numbers, slower)", stacklevel=2)
-        self.wm_loss, self.ac_losses, self.compiled = self.wm.loss, self.imagined_losses, False
-
-    def guarded(self, phase: Callable) -> dict:
-        """Run one update phase; if the compiled code fails (its compile happens in the first forward and
-        backward), restore torch's RNG, warn and redo the phase eagerly. Parameters change only after the
-        backward, so the redone phase computes what an eager run would have."""
-        rng = torch.get_rng_state()
-        try:
-            return phase()
-        except FloatingPointError:  # a NaN loss is the run's problem, not the compiler's
-            raise
-        except Exception as e:  # noqa: BLE001  inductor raises many kinds (BackendCompilerFailed, ...)
-            if not self.compiled:  # an eager exception is a real error, not the compiler's
-                raise
-            torch.set_rng_state(rng)
-            self.eager_fallback(f"compiling failed ({type(e).__name__}: {str(e).splitlines()[0][:200]})")
-            return phase()
-
-    def modules(self) -> dict:
-        return {"wm": self.wm, "actor": self.actor, "critic": self.critic, "slow_critic": self.slow_critic,
-                "retnorm": self.retnorm, "opt_wm": self.opt_wm, "opt_actor": self.opt_actor,
-                "opt_critic": self.opt_critic}
 
     @torch.no_grad()
     def act(self, state: dict, obs: dict, prev_action: torch.Tensor, is_first: torch.Tensor,
@@ -841,7 +810,6 @@ class Agent:
 
     def update_world_model(self, batch: dict) -> tuple:
         """One gradient step on RWM Eq. 2. -> ({name: scalar tensor}, detached posterior states (B, T, ...))."""
-        cfg = self.cfg
         loss, stats, states = self.wm_loss(batch)  # DreamerV3's free bits and β (WorldModel.loss's defaults)
         check_finite(loss, "world model")
         self.opt_wm.zero_grad(set_to_none=True)
@@ -875,6 +843,51 @@ class Agent:
         return actor_critic_losses(feat, logp, entropy, reward, cont, self.critic, self.slow_critic, self.retnorm,
                                    start_cont=start_cont)
 
+    def modules(self) -> dict:
+        return {"wm": self.wm, "actor": self.actor, "critic": self.critic, "slow_critic": self.slow_critic,
+                "retnorm": self.retnorm, "opt_wm": self.opt_wm, "opt_actor": self.opt_actor,
+                "opt_critic": self.opt_critic}
+
+    def eager_fallback(self, why: str) -> None:
+        """Give up on --compile: warn once and use the eager losses from now on (the same numbers)."""
+        warnings.warn(f"--compile: {why}; running the eager update instead (same numbers, slower)", stacklevel=2)
+        self.wm_loss, self.ac_losses, self.compiled = self.wm.loss, self.imagined_losses, False
+
+    def guarded(self, phase: Callable) -> dict:
+        """Run one update phase; if the compiled code fails (its compile happens in the first forward and
+        backward), restore torch's RNG, warn and redo the phase eagerly. Parameters change only after the
+        backward, so the redone phase computes what an eager run would have."""
+        rng = torch.get_rng_state()
+        try:
+            return phase()
+        except FloatingPointError:  # a NaN loss is the run's problem, not the compiler's
+            raise
+        except Exception as e:  # noqa: BLE001  inductor raises many kinds (BackendCompilerFailed, ...)
+            if not self.compiled:  # an eager exception is a real error, not the compiler's
+                raise
+            torch.set_rng_state(rng)
+            self.eager_fallback(f"compiling failed ({type(e).__name__}: {str(e).splitlines()[0][:200]})")
+            return phase()
+
+
+def check_finite(loss: torch.Tensor, name: str) -> None:
+    """Raise FloatingPointError naming the loss; the training loop adds the step and keeps the checkpoint."""
+    if not torch.isfinite(loss):
+        raise FloatingPointError(f"{name} loss is {loss.item()}")
+
+
+def backward_one_thread(loss: torch.Tensor) -> None:
+    """loss.backward() on one torch thread, whatever --threads is. The forward ops give the same bits on
+    1 or 2 threads (tested at the CartPole sizes), but LayerNorm's weight/bias gradients are summed per
+    thread; on one thread a seed's numbers do not depend on --threads, and the forward still gets the
+    extra threads (its large heads and softmaxes are most of what parallelises)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        loss.backward()
+    finally:
+        torch.set_num_threads(n)
+
 
 # --compile: each loss's forward and backward become fused C++ kernels; fallback_random keeps eager's
 # random stream, so the compiled update computes the eager numbers up to float rounding; cpp_wrapper
@@ -892,23 +905,224 @@ def compile_problem() -> str:
     return f"this torch's inductor has no option {missing[0]!r}" if missing else None
 
 
-def backward_one_thread(loss: torch.Tensor) -> None:
-    """loss.backward() on one torch thread, whatever --threads is. The forward ops give the same bits on
-    1 or 2 threads (tested at the CartPole sizes), but LayerNorm's weight/bias gradients are summed per
-    thread; on one thread a seed's numbers do not depend on --threads, and the forward still gets the
-    extra threads (its large heads and softmaxes are most of what parallelises)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
+# -- training loop (DreamerV3: act, replay, train at the train ratio) ------------------------------
+def train(cfg: Config) -> dict:
+    """DreamerV3's loop: act in the envs with the actor, store every step in the replay and, once it is
+    prefilled, do train_ratio / (B * T) updates per env step, each a world-model step (RWM Eq. 2-5) and
+    an actor-critic step in imagination. Writes runs/dreamer_lite/<name>/ (config.json, metrics.csv,
+    checkpoint.pt, plots) and returns a summary dict. rwm.py builds its own loop from the pieces above."""
+    validate(cfg)
+    run_dir, device = start_run(cfg)
+    ckpt = os.path.join(run_dir, "checkpoint.pt")
+    rng = np.random.default_rng(cfg.seed)
+    envs = make_vector_env(cfg)
+    agent = Agent(envs.single_observation_space, envs.single_action_space.n, cfg, device)
+    replay = Replay(max(cfg.replay_size // cfg.num_envs, cfg.seq_len), cfg.num_envs, rng)
+    prog = resume_or_begin(cfg, run_dir, agent, replay, rng)
+    E, A, ratio = cfg.num_envs, agent.num_actions, cfg.train_ratio / (cfg.batch_size * cfg.seq_len)
+    obs, _ = envs.reset(seed=train_seeds(cfg, prog.step))  # env state is not checkpointed: fresh episodes
+    row = make_row(obs, np.zeros(E, int), np.zeros(E), np.ones(E, bool), np.zeros(E, bool), A)
+    state, done = agent.wm.rssm.initial(E, device), np.zeros(E, bool)
+    log, last_ckpt = RunLog(cfg, run_dir, prog), prog.step
     try:
-        loss.backward()
+        while prog.step < cfg.steps:
+            # store (x_t, a_{t-1}, r_t); z_t ~ q(z_t | h_t, x_t); a_t ~ π(a_t | h_t, z_t) (uniform while prefilling)
+            replay.add(row)
+            x = to_torch(row, agent.obs_space, device)
+            state, action = agent.act(state, x["obs"], x["action"], x["is_first"], random=prog.step < cfg.prefill)
+            a = action.argmax(-1).cpu().numpy()
+            obs, reward, term, trunc, _ = envs.step(a)
+            row = make_row(obs, a, reward, done, term, A)  # NEXT_STEP autoreset: after a done step comes a reset obs
+            log.env_step(prog, reward, first=done, done=term | trunc)
+            done, prog.step = term | trunc, prog.step + E
+            if prog.step >= cfg.prefill:  # train ratio: `ratio` updates per env step, carried over as credit
+                prog.credit += E * ratio
+                while prog.credit >= 1.0:  # world model (RWM Eq. 2-5), then the actor-critic in imagination
+                    batch = to_torch(replay.sample(cfg.batch_size, cfg.seq_len), agent.obs_space, device)
+                    log.losses.append(agent.update(batch))
+                    prog.updates, prog.credit = prog.updates + 1, prog.credit - 1.0
+            if cfg.eval_every and prog.step // cfg.eval_every > (prog.step - E) // cfg.eval_every:
+                log.eval_return = evaluate(agent, cfg, cfg.eval_episodes)
+            log.maybe_write(prog)
+            if prog.step - last_ckpt >= cfg.ckpt_every:
+                save_run(ckpt, cfg, agent, replay, rng, prog, log.elapsed())
+                last_ckpt = prog.step
+            if cfg.target_return and len(prog.recent) == 20 and np.mean(prog.recent) >= cfg.target_return:
+                if log.last_log != prog.step:  # the stopping step gets one row, not a second empty one
+                    log.write(prog)
+                break
+    except FloatingPointError as e:  # keep the last good checkpoint, name the step
+        raise FloatingPointError(f"NaN/inf at env step {prog.step}, update {prog.updates}: {e}; "
+                                 f"last good checkpoint kept at {ckpt}") from None
     finally:
-        torch.set_num_threads(n)
+        log.close()
+        envs.close()
+    save_run(ckpt, cfg, agent, replay, rng, prog, log.elapsed())
+    return finish_run(cfg, run_dir, agent, prog, log)
 
 
-def check_finite(loss: torch.Tensor, name: str) -> None:
-    """Raise FloatingPointError naming the loss; the training loop adds the step and keeps the checkpoint."""
-    if not torch.isfinite(loss):
-        raise FloatingPointError(f"{name} loss is {loss.item()}")
+@dataclass
+class Progress:
+    """Where a run stands: checkpointed, so that --resume continues from it."""
+    step: int = 0  # env steps so far (summed over the envs)
+    updates: int = 0  # updates so far
+    credit: float = 0.0  # updates earned by the train ratio and not yet done
+    episodes: int = 0  # training episodes ended so far
+    wall: float = 0.0  # seconds the run has trained (before this process, when resumed)
+    recent: list = dataclasses.field(default_factory=list)  # returns of the last 20 training episodes
+
+
+def start_run(cfg: Config) -> tuple:
+    """The run folder, torch threads and device, and the seeds of numpy and torch. -> (run_dir, device)."""
+    run_dir = os.path.join("runs", "dreamer_lite", cfg.name or f"{cfg.env}_s{cfg.seed}")
+    os.makedirs(run_dir, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = pick_device(cfg.device)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    return run_dir, device
+
+
+def resume_or_begin(cfg: Config, run_dir: str, agent: "Agent", replay: Replay, rng: np.random.Generator) -> Progress:
+    """--resume: restore the checkpoint in place and drop the metrics rows logged after it; else a new
+    metrics.csv. Writes config.json either way."""
+    csv_path = os.path.join(run_dir, "metrics.csv")
+    if cfg.resume:
+        prog = load_checkpoint(os.path.join(run_dir, "checkpoint.pt"), agent, replay, rng)
+        keep_csv_rows(csv_path, prog.step)
+    else:
+        prog = Progress()
+        with open(csv_path, "w", newline="") as f:
+            csv.writer(f).writerow(METRIC_FIELDS)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump(dataclasses.asdict(cfg), f, indent=2)
+    return prog
+
+
+def save_run(path: str, cfg: Config, agent: "Agent", replay: Replay, rng: np.random.Generator, prog: Progress,
+             wall: float) -> None:
+    """checkpoint.pt: every module and optimiser, the replay, both RNGs and the progress counters."""
+    save_checkpoint(path, {**{k: m.state_dict() for k, m in agent.modules().items()},
+                           "replay": replay.state_dict(), "np_rng": rng.bit_generator.state,
+                           "torch_rng": torch.get_rng_state(), **dataclasses.asdict(prog), "wall": wall,
+                           "config": dataclasses.asdict(cfg)})
+
+
+def load_checkpoint(path: str, agent: "Agent", replay: Replay, rng: np.random.Generator) -> Progress:
+    """Restore modules, optimisers, replay and RNGs in place. -> the run's Progress."""
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"--resume: no checkpoint at {path}")
+    ck = torch.load(path, map_location="cpu", weights_only=False)  # load_state_dict moves tensors to the device
+    for k, m in agent.modules().items():
+        m.load_state_dict(ck[k])
+    replay.load_state_dict(ck["replay"])
+    rng.bit_generator.state = ck["np_rng"]
+    torch.set_rng_state(ck["torch_rng"])
+    return Progress(**{f.name: ck[f.name] for f in dataclasses.fields(Progress)})
+
+
+def finish_run(cfg: Config, run_dir: str, agent: "Agent", prog: Progress, log: "RunLog") -> dict:
+    """After the last checkpoint: the plots, the summary and, with --ladder-episodes, RWM Table 1."""
+    wall = log.elapsed()
+    if cfg.plots:
+        plot_returns(log.path, os.path.join(run_dir, "returns.png"), cfg.env)
+        plot_open_loop(agent, cfg, os.path.join(run_dir, "open_loop.png"))
+    summary = {"run_dir": run_dir, "env_steps": prog.step, "updates": prog.updates, "episodes": prog.episodes,
+               "last_return": log.last_return,
+               "return_avg20": float(np.mean(prog.recent)) if prog.recent else float("nan"), "wall_s": wall}
+    if cfg.ladder_episodes:
+        summary["table1"] = ladder_table(agent, cfg, os.path.join(run_dir, "eval.json"))
+    return summary
+
+
+class RunLog:
+    """metrics.csv, one row per log_every env steps (METRIC_FIELDS), and the progress bar. Between rows it
+    gathers a window: the returns and lengths of the episodes that ended, each update's losses and, if one
+    ran, the greedy evaluation's return."""
+
+    def __init__(self, cfg: Config, run_dir: str, prog: Progress):
+        self.cfg, self.path = cfg, os.path.join(run_dir, "metrics.csv")
+        self.ep_ret, self.ep_len = np.zeros(cfg.num_envs), np.zeros(cfg.num_envs, int)  # the running episodes
+        self.returns, self.lengths, self.losses, self.steps, self.eval_return = [], [], [], 0, None
+        self.t_start, self.t, self.last_log, self.last_return = time.time() - prog.wall, time.time(), prog.step, float("nan")
+        self.bar = None if cfg.quiet else tqdm(total=cfg.steps, initial=prog.step, unit="step", dynamic_ncols=True)
+
+    def elapsed(self) -> float:
+        """Seconds the run has trained, earlier processes of a resumed run included."""
+        return time.time() - self.t_start
+
+    def env_step(self, prog: Progress, reward: np.ndarray, first: np.ndarray, done: np.ndarray) -> None:
+        """Fold one step of the envs ((E,) arrays) into the running episodes; the ones that ended go to the
+        window and to prog (episode count, last 20 returns)."""
+        self.ep_ret, self.ep_len = np.where(first, 0.0, self.ep_ret + reward), np.where(first, 0, self.ep_len + 1)
+        ended = self.ep_ret[done].tolist()
+        self.returns += ended
+        self.lengths += self.ep_len[done].tolist()
+        prog.recent, prog.episodes = (prog.recent + ended)[-20:], prog.episodes + len(ended)
+        self.steps += len(done)
+        if self.bar is not None:
+            self.bar.update(len(done))
+
+    def maybe_write(self, prog: Progress) -> None:
+        """A row every log_every env steps and at the last step; the bar shows its return."""
+        if prog.step - self.last_log >= self.cfg.log_every or prog.step >= self.cfg.steps:
+            self.last_return, self.last_log = self.write(prog), prog.step
+            if self.bar is not None:
+                avg20 = np.mean(prog.recent) if prog.recent else 0
+                self.bar.set_postfix(ret=f"{self.last_return:.1f}", avg20=f"{avg20:.1f}", ups=prog.updates)
+
+    def write(self, prog: Progress) -> float:
+        """Append one row (means over the window) and start a new window. -> the row's episode return."""
+        now = time.time()
+        dt = max(now - self.t, 1e-9)
+        ret = float(np.mean(self.returns)) if self.returns else self.last_return
+        losses = {k: float(np.mean([l[k] for l in self.losses])) for k in self.losses[0]} if self.losses else {}
+        row = {"env_step": prog.step, "updates": prog.updates, "episodes": prog.episodes, "episode_return": ret,
+               "return_avg20": float(np.mean(prog.recent)) if prog.recent else float("nan"),
+               "eval_return": self.eval_return,
+               "episode_length": float(np.mean(self.lengths)) if self.lengths else float("nan"),
+               **losses, "sps": self.steps / dt, "ups": len(self.losses) / dt, "wall": now - self.t_start}
+        with open(self.path, "a", newline="") as f:
+            csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row.get(k), float) else row.get(k, "")
+                                    for k in METRIC_FIELDS])
+        self.returns, self.lengths, self.losses, self.steps, self.t, self.eval_return = [], [], [], 0, now, None
+        return ret
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def make_env(env_id: str, task: str = "stone") -> gym.Env:
+    """One env. VoxelMine needs envs.py (imported only here so CartPole works without it)."""
+    kwargs = {}
+    if env_id.startswith("VoxelMine"):
+        import envs  # noqa: F401  registers VoxelMine-v0
+        kwargs["task"] = task
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.Error as e:
+        raise ValueError(f"Cannot make env {env_id!r}: {e}") from None
+
+
+def make_vector_env(cfg: Config) -> gym.vector.VectorEnv:
+    """cfg.num_envs copies in a SyncVectorEnv; auto-reset on the step after an episode ends."""
+    envs = gym.vector.SyncVectorEnv([lambda: make_env(cfg.env, cfg.task) for _ in range(cfg.num_envs)],
+                                    autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    if not isinstance(envs.single_action_space, gym.spaces.Discrete):
+        raise ValueError(f"Discrete actions only: {cfg.env} has action space {envs.single_action_space}")
+    return envs
+
+
+def train_seeds(cfg: Config, step: int) -> list:
+    """Reset seeds of the num_envs training envs at env step `step` (0, or where a resumed run goes
+    on). VoxelMine: training worlds only (envs.train_world; its later resets draw training worlds
+    themselves), never a tuning or evaluation world."""
+    if cfg.env.startswith("VoxelMine"):
+        import envs
+        return [envs.train_world(cfg.seed, step + i) for i in range(cfg.num_envs)]
+    return [cfg.seed + 1_000_003 * step + i for i in range(cfg.num_envs)]
 
 
 def pick_device(name: str) -> torch.device:
@@ -928,168 +1142,6 @@ def save_checkpoint(path: str, obj: dict) -> None:
     os.replace(tmp, path)
 
 
-# metrics.csv, one row per log step: episode_return/length are means over the episodes that ended in the
-# window (the previous value is repeated if none did); return_avg20 is the mean of the last 20 episodes
-# (the key metric); eval_return is the mean return of greedy episodes (blank between evaluations);
-# losses are means over the window's updates;
-# sps/ups are env steps and updates per second over the window; wall is seconds since the run began.
-METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "eval_return", "episode_length",
-                 "wm", "dec", "rew", "con", "dyn", "rep", "actor", "critic", "entropy", "ret", "ret_scale",
-                 "sps", "ups", "wall"]
-TIMING_FIELDS = ("sps", "ups", "wall")  # the only columns that differ between two runs of one seed
-
-
-def validate(cfg: Config) -> None:
-    """Clear errors for impossible configs before any work."""
-    if cfg.steps <= 0 or cfg.num_envs <= 0 or cfg.batch_size <= 0 or cfg.seq_len <= 0 or cfg.horizon <= 0:
-        raise ValueError("steps, num_envs, batch_size, seq_len and horizon must be positive")
-    if cfg.replay_size // cfg.num_envs < cfg.seq_len:
-        raise ValueError("replay_size // num_envs must hold at least one sequence of seq_len")
-    if cfg.prefill < cfg.seq_len * cfg.num_envs:
-        raise ValueError(f"prefill ({cfg.prefill}) must cover one sequence per env (seq_len * num_envs = "
-                         f"{cfg.seq_len * cfg.num_envs}) so that the first update has data")
-    if cfg.imag_cont not in ("mode", "prob"):
-        raise ValueError(f"imag_cont must be mode or prob, got {cfg.imag_cont!r}")
-    if cfg.ladder_episodes and not cfg.env.startswith("VoxelMine"):
-        raise ValueError(f"ladder_episodes (RWM Table 1) needs a VoxelMine env, got {cfg.env}")
-    if cfg.env.startswith("VoxelMine"):
-        import envs
-        envs.check_eval_worlds(cfg.ladder_seed, "ladder_seed")
-    if (min(cfg.train_ratio, cfg.imag_starts, cfg.eval_every, cfg.ladder_episodes, cfg.profile) < 0
-            or min(cfg.layers, cfg.eval_episodes) < 1):
-        raise ValueError("train_ratio, imag_starts, eval_every, ladder_episodes and profile must be >= 0, "
-                         "layers and eval_episodes >= 1")
-
-
-def train(cfg: Config) -> dict:
-    """The DreamerV3 loop: act in the envs, store, and every env step do train_ratio / (B * T)
-    updates (world model, then actor-critic in imagination). Writes runs/dreamer_lite/<name>/ and
-    returns a summary dict. rwm.py builds its own loop from the pieces above."""
-    validate(cfg)
-    name = cfg.name or f"{cfg.env}_s{cfg.seed}"
-    run_dir = os.path.join("runs", "dreamer_lite", name)
-    ckpt_path, csv_path = os.path.join(run_dir, "checkpoint.pt"), os.path.join(run_dir, "metrics.csv")
-    os.makedirs(run_dir, exist_ok=True)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    device = pick_device(cfg.device)
-    np.random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-
-    envs = make_vector_env(cfg)
-    agent = Agent(envs.single_observation_space, envs.single_action_space.n, cfg, device)
-    replay = Replay(max(cfg.replay_size // cfg.num_envs, cfg.seq_len), cfg.num_envs, rng)
-    step, updates, credit, episodes, wall0, recent = 0, 0, 0.0, 0, 0.0, []
-    if cfg.resume:
-        step, updates, credit, episodes, wall0, recent = load_checkpoint(ckpt_path, agent, replay, rng)
-        keep_csv_rows(csv_path, step)
-    else:
-        with open(csv_path, "w", newline="") as f:
-            csv.writer(f).writerow(METRIC_FIELDS)
-    with open(os.path.join(run_dir, "config.json"), "w") as f:
-        json.dump(dataclasses.asdict(cfg), f, indent=2)
-
-    def checkpoint():
-        save_checkpoint(ckpt_path, {**{k: m.state_dict() for k, m in agent.modules().items()},
-                                    "replay": replay.state_dict(), "np_rng": rng.bit_generator.state,
-                                    "torch_rng": torch.get_rng_state(), "step": step, "updates": updates,
-                                    "credit": credit, "episodes": episodes, "wall": time.time() - t_start,
-                                    "recent": recent,
-                                    "config": dataclasses.asdict(cfg)})
-
-    E, A = cfg.num_envs, agent.num_actions
-    # Env state is not checkpointed: a resumed run starts fresh episodes, from a seed of its own.
-    obs, _ = envs.reset(seed=train_seeds(cfg, step))
-    zeros = np.zeros(E)
-    row = make_row(obs, zeros.astype(int), zeros, np.ones(E, bool), np.zeros(E, bool), A)
-    state, done_prev = agent.wm.rssm.initial(E, device), np.zeros(E, bool)
-    ep_ret, ep_len = np.zeros(E), np.zeros(E, int)
-    window = {"returns": [], "lengths": [], "losses": [], "updates": 0, "steps": 0, "t": time.time()}
-    upd_per_step = cfg.train_ratio / (cfg.batch_size * cfg.seq_len)
-    t_start, last_log, last_ckpt = time.time() - wall0, step, step
-    last_return = float("nan")
-    bar = None
-    if not cfg.quiet:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.steps, initial=step, unit="step", dynamic_ncols=True)
-    try:
-        while step < cfg.steps:
-            replay.add(row)
-            t_obs = to_torch(row, agent.obs_space, device)
-            state, action = agent.act(state, t_obs["obs"], t_obs["action"], t_obs["is_first"],
-                                      random=step < cfg.prefill)
-            a_idx = action.argmax(-1).cpu().numpy()
-            obs, reward, term, trunc, _ = envs.step(a_idx)
-            first = done_prev  # NEXT_STEP autoreset: after a done step the env returns a reset obs
-            row = make_row(obs, a_idx, reward, first, term, A)
-            ep_ret, ep_len = np.where(first, 0.0, ep_ret + reward), np.where(first, 0, ep_len + 1)
-            done_prev = term | trunc
-            window["returns"] += ep_ret[done_prev].tolist()
-            recent = (recent + ep_ret[done_prev].tolist())[-20:]  # the last 20 episode returns
-            window["lengths"] += ep_len[done_prev].tolist()
-            episodes += int(done_prev.sum())
-            step += E
-            window["steps"] += E
-
-            if step >= cfg.prefill:
-                credit += E * upd_per_step
-                while credit >= 1.0:
-                    batch = to_torch(replay.sample(cfg.batch_size, cfg.seq_len), agent.obs_space, device)
-                    window["losses"].append(agent.update(batch))
-                    updates, credit, window["updates"] = updates + 1, credit - 1.0, window["updates"] + 1
-
-            if cfg.eval_every and step // cfg.eval_every > (step - E) // cfg.eval_every:
-                window["eval_return"] = evaluate(agent, cfg, cfg.eval_episodes)
-            if step - last_log >= cfg.log_every or step >= cfg.steps:
-                last_return = log_row(csv_path, window, step, updates, episodes, t_start, last_return, recent)
-                last_log = step
-                if bar is not None:
-                    bar.set_postfix(ret=f"{last_return:.1f}", avg20=f"{np.mean(recent) if recent else 0:.1f}",
-                                    ups=updates)
-            if bar is not None:
-                bar.update(E)
-            if step - last_ckpt >= cfg.ckpt_every:
-                checkpoint()
-                last_ckpt = step
-            if cfg.target_return and len(recent) == 20 and np.mean(recent) >= cfg.target_return:
-                if last_log != step:  # the stopping step gets one row, not a second empty one
-                    log_row(csv_path, window, step, updates, episodes, t_start, last_return, recent)
-                break
-    except FloatingPointError as e:  # keep the last good checkpoint, name the step
-        raise FloatingPointError(f"NaN/inf at env step {step}, update {updates}: {e}; "
-                                 f"last good checkpoint kept at {ckpt_path}") from None
-    finally:
-        if bar is not None:
-            bar.close()
-        envs.close()
-    checkpoint()
-    wall = time.time() - t_start
-    if cfg.plots:
-        plot_returns(csv_path, os.path.join(run_dir, "returns.png"), cfg.env)
-        plot_open_loop(agent, cfg, os.path.join(run_dir, "open_loop.png"))
-    summary = {"run_dir": run_dir, "env_steps": step, "updates": updates, "episodes": episodes,
-               "last_return": last_return, "return_avg20": float(np.mean(recent)) if recent else float("nan"),
-               "wall_s": wall}
-    if cfg.ladder_episodes:
-        summary["table1"] = ladder_table(agent, cfg, os.path.join(run_dir, "eval.json"))
-    return summary
-
-
-def load_checkpoint(path: str, agent: Agent, replay: Replay, rng: np.random.Generator) -> tuple:
-    """Restore modules, optimisers, replay and RNGs in place.
-    -> (step, updates, credit, episodes, wall, last 20 episode returns)."""
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"--resume: no checkpoint at {path}")
-    ck = torch.load(path, map_location="cpu", weights_only=False)  # load_state_dict moves tensors to the device
-    for k, m in agent.modules().items():
-        m.load_state_dict(ck[k])
-    replay.load_state_dict(ck["replay"])
-    rng.bit_generator.state = ck["np_rng"]
-    torch.set_rng_state(ck["torch_rng"])
-    return ck["step"], ck["updates"], ck["credit"], ck["episodes"], ck["wall"], ck["recent"]
-
-
 def keep_csv_rows(path: str, max_step: int) -> None:
     """On resume, drop metrics rows logged after the checkpoint (they will be logged again)."""
     with open(path, newline="") as f:
@@ -1098,27 +1150,29 @@ def keep_csv_rows(path: str, max_step: int) -> None:
         csv.writer(f).writerows([rows[0]] + [r for r in rows[1:] if int(r[0]) <= max_step])
 
 
-def log_row(path: str, window: dict, step: int, updates: int, episodes: int, t_start: float,
-            last_return: float, recent: list) -> float:
-    """Append one metrics.csv row (means over the log window) and reset the window. -> mean return."""
-    now = time.time()
-    dt = max(now - window["t"], 1e-9)
-    ret = float(np.mean(window["returns"])) if window["returns"] else last_return
-    losses = {k: float(np.mean([l[k] for l in window["losses"]])) for k in window["losses"][0]} \
-        if window["losses"] else {}
-    row = {"env_step": step, "updates": updates, "episodes": episodes, "episode_return": ret,
-           "return_avg20": float(np.mean(recent)) if recent else float("nan"),
-           "eval_return": window.get("eval_return"),
-           "episode_length": float(np.mean(window["lengths"])) if window["lengths"] else float("nan"),
-           **losses, "sps": window["steps"] / dt, "ups": window["updates"] / dt, "wall": now - t_start}
-    with open(path, "a", newline="") as f:
-        csv.writer(f).writerow([f"{row[k]:.6g}" if isinstance(row.get(k), float) else row.get(k, "")
-                                for k in METRIC_FIELDS])
-    window.update(returns=[], lengths=[], losses=[], updates=0, steps=0, t=now, eval_return=None)
-    return ret
+# metrics.csv, one row per log step: episode_return/length are means over the episodes that ended in the
+# window (the previous value is repeated if none did); return_avg20 is the mean of the last 20 episodes
+# (the key metric); eval_return is the mean return of greedy episodes (blank between evaluations);
+# losses are means over the window's updates;
+# sps/ups are env steps and updates per second over the window; wall is seconds since the run began.
+METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "eval_return", "episode_length",
+                 "wm", "dec", "rew", "con", "dyn", "rep", "actor", "critic", "entropy", "ret", "ret_scale",
+                 "sps", "ups", "wall"]
 
 
-# -- evaluation and plots --------------------------------------------------------------------------
+TIMING_FIELDS = ("sps", "ups", "wall")  # the only columns that differ between two runs of one seed
+
+
+# -- evaluation (held-out seeds) -------------------------------------------------------------------
+def heldout_seed(cfg: Config, i: int) -> int:
+    """Seed of the i-th held-out episode of greedy evaluation and plots (never a training seed).
+    VoxelMine: a tuning world (envs.TUNE_WORLDS), so the Table 1 worlds stay unseen."""
+    if cfg.env.startswith("VoxelMine"):
+        import envs
+        return envs.TUNE_WORLDS[(100 * cfg.seed + i) % len(envs.TUNE_WORLDS)]
+    return 2 ** 20 + 100 * cfg.seed + i
+
+
 class Policy:
     """A trained agent behind envs.evaluate's policy protocol (reset(env, obs), act(obs)) for one env:
     keeps the RSSM state and the previous action; a ~ π (greedy: the mode of π)."""
@@ -1161,25 +1215,6 @@ def collect_episode(agent: Agent, cfg: Config, seed: int, max_len: int, greedy: 
     return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}, ret
 
 
-def ladder_table(agent: Agent, cfg: Config, path: str) -> dict:
-    """RWM paper Table 1 for a VoxelMine agent: SR / SL / SVR per task from one set of episodes
-    (envs.evaluate_ladder's protocol: task diamond, episodes go on past each success), sampled actions as
-    in training, seeds ladder_seed ... Writes path (JSON) and returns {task: {SR, SL, SVR, episodes}}."""
-    import envs
-    t = time.time()
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(cfg.ladder_seed)
-        ev = envs.evaluate(Policy(agent), "diamond", cfg.ladder_episodes, cfg.ladder_seed, end_on_success=False)
-    table = envs.ladder_metrics(ev["per_episode"])
-    deaths = dict(collections.Counter(e["death_cause"] for e in ev["per_episode"] if e["died"]))
-    with open(path, "w") as f:
-        json.dump({"agent": "dreamer_lite", "seed": cfg.seed, "steps": cfg.steps, "episodes": cfg.ladder_episodes,
-                   "max_steps": 3000,
-                   "seeds": [cfg.ladder_seed, cfg.ladder_seed + cfg.ladder_episodes - 1], "wall_s": time.time() - t,
-                   "table1": table, "death_causes": deaths, "mean_return": ev["mean_return"]}, f, indent=1)
-    return table
-
-
 def evaluate(agent: Agent, cfg: Config, episodes: int, max_len: int = 100_000) -> float:
     """Mean return of `episodes` greedy episodes on held-out seeds (heldout_seed, never trained on).
     Runs on a fork of torch's RNG, so evaluating does not change the training run."""
@@ -1207,6 +1242,7 @@ def open_loop_prediction(wm: WorldModel, seq: dict, obs_space: gym.Space, contex
     return {k: v[0].cpu().numpy() for k, v in pred.items()}
 
 
+# -- reporting: plots and RWM Table 1 --------------------------------------------------------------
 def plot_returns(csv_path: str, png_path: str, title: str) -> None:
     """Episode return (mean over each log window) against env steps."""
     import matplotlib
@@ -1267,7 +1303,26 @@ def plot_open_loop(agent: Agent, cfg: Config, png_path: str, max_len: int = 100,
     plt.close(fig)
 
 
-# -- profile of one update ------------------------------------------------------------------------
+def ladder_table(agent: Agent, cfg: Config, path: str) -> dict:
+    """RWM paper Table 1 for a VoxelMine agent: SR / SL / SVR per task from one set of episodes
+    (envs.evaluate_ladder's protocol: task diamond, episodes go on past each success), sampled actions as
+    in training, seeds ladder_seed ... Writes path (JSON) and returns {task: {SR, SL, SVR, episodes}}."""
+    import envs
+    t = time.time()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.ladder_seed)
+        ev = envs.evaluate(Policy(agent), "diamond", cfg.ladder_episodes, cfg.ladder_seed, end_on_success=False)
+    table = envs.ladder_metrics(ev["per_episode"])
+    deaths = dict(collections.Counter(e["death_cause"] for e in ev["per_episode"] if e["died"]))
+    with open(path, "w") as f:
+        json.dump({"agent": "dreamer_lite", "seed": cfg.seed, "steps": cfg.steps, "episodes": cfg.ladder_episodes,
+                   "max_steps": 3000,
+                   "seeds": [cfg.ladder_seed, cfg.ladder_seed + cfg.ladder_episodes - 1], "wall_s": time.time() - t,
+                   "table1": table, "death_causes": deaths, "mean_return": ev["mean_return"]}, f, indent=1)
+    return table
+
+
+# -- profile tooling (not in the paper: where one update's time goes, for speed work) --------------
 def random_replay(envs: gym.vector.VectorEnv, cfg: Config, steps: int, rng: np.random.Generator) -> Replay:
     """A Replay of `steps` uniform-random steps per env on training worlds (what prefill collects)."""
     n, num_actions = cfg.num_envs, envs.single_action_space.n

@@ -153,6 +153,37 @@ def test_ema_update_moves_slow_towards_fast():
     assert torch.allclose(slow.weight, 0.98 * before + 0.02 * fast.weight)
 
 
+# -- copyable core: the pieces run from their own source with only numpy/torch imported -------------
+CORE = ["symlog", "symexp", "TwoHot", "mlp", "categorical_probs", "sample_onehot", "RSSM", "kl_losses",
+        "lambda_returns", "ReturnNorm", "Critic", "actor_critic_losses"]
+
+
+def test_core_pieces_copy_into_a_module_of_their_own(tmp_path):
+    """The RSSM, kl_losses, TwoHot and the actor-critic losses, copied as source into a file that imports
+    only numpy and torch, compute what dreamer_lite computes."""
+    import importlib.util
+    import inspect
+    header = ("from typing import Callable\nimport numpy as np\nimport torch\nimport torch.nn as nn\n"
+              "import torch.nn.functional as F\n\n\n")
+    path = tmp_path / "copied.py"
+    path.write_text(header + "\n\n".join(inspect.getsource(getattr(dl, name)) for name in CORE))
+    spec = importlib.util.spec_from_file_location("copied", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    outs = []
+    for lib in (dl, mod):
+        torch.manual_seed(0)
+        rssm = lib.RSSM(embed_dim=6, action_dim=2, deter=16, groups=4, classes=4, units=16)
+        states, post, prior = rssm.observe(torch.randn(3, 5, 6), torch.randn(3, 5, 2), torch.zeros(3, 5))
+        l_dyn, l_rep = lib.kl_losses(post, prior, 4)
+        feat = torch.randn(4, 6, 8)  # (H + 1, N, F)
+        critic, slow = lib.Critic(8, 16, 1), lib.Critic(8, 16, 1)
+        a_loss, c_loss, _ = lib.actor_critic_losses(feat, torch.randn(3, 6), torch.rand(3, 6), torch.randn(3, 6),
+                                                    torch.ones(3, 6), critic, slow, lib.ReturnNorm())
+        outs.append([states["h"], post, prior, l_dyn, l_rep, a_loss, c_loss, lib.TwoHot().encode(torch.arange(3.0))])
+    assert all(torch.equal(a, b) for a, b in zip(*outs))
+
+
 # -- RSSM and replay -------------------------------------------------------------------------------
 def test_rssm_is_first_resets_state():
     torch.manual_seed(0)
