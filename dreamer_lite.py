@@ -1036,6 +1036,17 @@ def finish_run(cfg: Config, run_dir: str, agent: "Agent", prog: Progress, log: "
     return summary
 
 
+# metrics.csv, one row per log step: episode_return/length are means over the episodes that ended in the
+# window (the previous value is repeated if none did); return_avg20 is the mean of the last 20 episodes
+# (the key metric); eval_return is the mean return of greedy episodes (blank between evaluations);
+# losses are means over the window's updates; sps/ups are env steps and updates per second over the
+# window; wall is seconds since the run began.
+METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "eval_return", "episode_length",
+                 "wm", "dec", "rew", "con", "dyn", "rep", "actor", "critic", "entropy", "ret", "ret_scale",
+                 "sps", "ups", "wall"]
+TIMING_FIELDS = ("sps", "ups", "wall")  # the only columns that differ between two runs of one seed
+
+
 class RunLog:
     """metrics.csv, one row per log_every env steps (METRIC_FIELDS), and the progress bar. Between rows it
     gathers a window: the returns and lengths of the episodes that ended, each update's losses and, if one
@@ -1126,6 +1137,7 @@ def train_seeds(cfg: Config, step: int) -> list:
 
 
 def pick_device(name: str) -> torch.device:
+    """--device auto | cpu | cuda -> a torch device, with a clear error where CUDA is asked for and absent."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if name == "cuda" and not torch.cuda.is_available():
@@ -1148,19 +1160,6 @@ def keep_csv_rows(path: str, max_step: int) -> None:
         rows = list(csv.reader(f))
     with open(path, "w", newline="") as f:
         csv.writer(f).writerows([rows[0]] + [r for r in rows[1:] if int(r[0]) <= max_step])
-
-
-# metrics.csv, one row per log step: episode_return/length are means over the episodes that ended in the
-# window (the previous value is repeated if none did); return_avg20 is the mean of the last 20 episodes
-# (the key metric); eval_return is the mean return of greedy episodes (blank between evaluations);
-# losses are means over the window's updates;
-# sps/ups are env steps and updates per second over the window; wall is seconds since the run began.
-METRIC_FIELDS = ["env_step", "updates", "episodes", "episode_return", "return_avg20", "eval_return", "episode_length",
-                 "wm", "dec", "rew", "con", "dyn", "rep", "actor", "critic", "entropy", "ret", "ret_scale",
-                 "sps", "ups", "wall"]
-
-
-TIMING_FIELDS = ("sps", "ups", "wall")  # the only columns that differ between two runs of one seed
 
 
 # -- evaluation (held-out seeds) -------------------------------------------------------------------
