@@ -46,7 +46,7 @@ from tqdm import tqdm
 class Config:
     env: str = "CartPole-v1"  # gymnasium env id with Discrete actions (CartPole-v1, VoxelMine-v0, ...)
     task: str = "stone"  # VoxelMine task (stone, iron, gold, diamond; RWM Table 1); ignored by other envs
-    name: str = ""  # run name under runs/dreamer_lite/ (default: <env>_s<seed>)
+    name: str = ""  # run name under runs/dreamer_lite/ (empty: <env>_s<seed>)
     seed: int = 0  # seeds numpy, torch and the envs
     device: str = "auto"  # auto | cpu | cuda
     threads: int = 0  # torch CPU threads for the forward passes (0: torch's default; backward uses one)
