@@ -706,6 +706,8 @@ def test_cli_parses_every_config_field():
     assert (cfg.steps, cfg.plots, cfg.train_ratio, cfg.env) == (7, False, 2.5, "X")
     helps = dl._field_help()
     assert set(helps) == {f.name for f in dataclasses.fields(dl.Config)}  # every flag explained
+    with pytest.raises(SystemExit):  # one spelling across the scripts: dashes
+        dl.parse_config(["--train_ratio", "2.5"])
 
 
 def test_per_env_defaults_fill_only_the_flags_not_given_and_help_prints_them(capsys):
