@@ -6,6 +6,7 @@ import json
 import math
 import os
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -51,6 +52,25 @@ def test_world_of_a_seed_is_the_world_of_its_reset():
     b.reset(seed=a.world_seed)
     assert np.array_equal(a.world, b.world) and a.facing == b.facing and a.agent_pos == b.agent_pos
 
+
+@pytest.mark.parametrize("make", [lambda: VoxelMineEnv(size=16), envs.PlayroomEnv])
+def test_any_integer_type_names_its_world_and_other_seeds_are_refused(make):
+    a, b = make(), make()
+    flat = lambda env, seed: gym.spaces.flatten(env.observation_space, env.reset(seed=seed)[0])
+    obs_int = flat(a, 7)
+    for seed in (np.int64(7), np.uint16(7), np.int32(7)):  # numpy integers name the same world
+        assert np.array_equal(flat(b, seed), obs_int)
+    assert not np.array_equal(flat(b, 8), obs_int)
+    for bad in (3.0, "a", True, np.True_, np.float64(7)):
+        with pytest.raises(ValueError, match="seed must be None or an integer"):
+            b.reset(seed=bad)
+
+
+def test_evaluate_takes_a_numpy_integer_first_world():
+    first = envs.EVAL_WORLDS_START
+    ev_np = envs.evaluate(envs.RandomMiner(0), "stone", 2, np.int64(first), 30, size=16)
+    ev_int = envs.evaluate(envs.RandomMiner(0), "stone", 2, first, 30, size=16)
+    assert ev_np["per_episode"] == ev_int["per_episode"]
 
 def test_rwm_and_dreamer_train_on_training_worlds_and_refuse_training_worlds_for_evaluation(tmp_path,
                                                                                             monkeypatch):
@@ -277,7 +297,7 @@ def test_table_rows_mean_and_standard_error_over_seeds(tmp_path):
     greedy = by[("RWM greedy", 0)]
     assert greedy["diamond"]["SR_se"] == pytest.approx(math.sqrt(0.25 / 200))  # one run: binomial
     assert by[("RWM learned (no ore reflex)", 40000)]["n"] == 1
-    low = rwm.table_rows([fake_eval(s, 0.1, 0.5, chooser="uniform", low_level="learned", ore_reflex=False)
+    low = rwm.table_rows([fake_eval(s, 0.1 + s / 10, 0.5, chooser="uniform", low_level="learned", ore_reflex=False)
                           for s in (0, 1)] + [fake_eval(0, 0.3, 0.7, steps=0, chooser="uniform")])
     by = {(r["label"], r["budget"]): r for r in low}  # a learned low level trains: its rows have a budget,
     assert by[("RWM uniform, learned low level", 40000)]["n"] == 2  # and the executor's rule switches
@@ -286,5 +306,30 @@ def test_table_rows_mean_and_standard_error_over_seeds(tmp_path):
     run.mkdir(parents=True)
     (run / "eval_s40000.json").write_text(json.dumps(fake_eval(0, 0.2, 0.6)))
     md = rwm.main(["table", "--runs", str(tmp_path)])
-    assert "| RWM learned | 40000 | 0 | 0.20±0.03 / 100 | 0.20±0.03 / 100 |" in md  # SR / SL per task
+    assert "| RWM learned | 40000 | 40000 | 0 | 0.20±0.03 / 100 | 0.20±0.03 / 100 |" in md  # SR / SL per task
     assert md.splitlines()[-1].endswith("| 0.60±0.03 |")  # SVR once per row
+
+
+def test_one_measurement_counts_once_and_sl_is_pooled_over_successful_episodes(tmp_path):
+    a, copy = fake_eval(0, 0.2, 0.6, trained_steps=40177), fake_eval(0, 0.2, 0.6, trained_steps=40177)
+    other_seed_same_eval = fake_eval(1, 0.2, 0.6, trained_steps=40177)  # e.g. an untrained chooser's seeds
+    b = fake_eval(2, 0.05, 0.6, trained_steps=42607)
+    b["table1"]["diamond"]["SL"] = 400.0  # 10 successes at 400 steps beside run a's 40 at 100
+    row, = rwm.table_rows([a, copy, other_seed_same_eval, b])
+    assert row["n"] == 2 and row["seeds"] == [0, 2] and row["env_steps"] == [40177, 42607]
+    assert row["diamond"]["SL"] == pytest.approx((40 * 100 + 10 * 400) / 50)  # not (100 + 400) / 2
+    none = fake_eval(0, 0.0, 0.6)
+    assert math.isnan(rwm.table_rows([none])[0]["diamond"]["SL"])
+    md = rwm.table_markdown(rwm.table_rows([a, b]))
+    assert "| RWM learned | 40000 | 40177–42607 | 0,2 |" in md and "0.00±0.00 / –" in rwm.table_markdown(
+        rwm.table_rows([none]))
+
+
+def test_two_seeds_of_an_untrained_chooser_are_two_evaluations(tmp_path):
+    for s in (0, 1):
+        rwm.main(["--chooser", "uniform", "--steps", "0", "--seed", str(s), "--eval-episodes", "2",
+                  "--max-steps", "150", "--fig-every", "0", "--quiet", "--out", str(tmp_path), "--name", f"u{s}"])
+    ev0, ev1 = (json.load(open(tmp_path / f"u{s}" / "eval.json")) for s in (0, 1))
+    assert ev0["seeds"] == ev1["seeds"]  # the same worlds,
+    assert ev0["macro_outcomes"] != ev1["macro_outcomes"]  # other choices among their candidates
+    assert rwm.eval_key(ev0) != rwm.eval_key(ev1)
