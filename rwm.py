@@ -1260,8 +1260,9 @@ class PathExecutor:
         """Lava reflex (paper silent): lava that appears in a cell touching the feet or head, where
         the map held air or a block a step before, is flowing in. Plug it if it is in front at feet
         level (envs.plug_lava, as ScriptedMiner), else walk for 4 steps towards the nearest cells at
-        least 3 cells from known lava (a BFS on the fused map; ScriptedMiner, mapless, tunnels away). Lava seen for the first time (was UNKNOWN) is a pool, not a flow.
-        Returns the action, or None when not fleeing (or there is no way out)."""
+        least 3 cells from known lava (a BFS on the fused map; ScriptedMiner tunnels the other way).
+        Lava seen for the first time (was UNKNOWN) is a pool, not a flow. Returns the action, or None
+        when not fleeing (or there is no way out)."""
         p = self.c
         near = [p + np.array(d) for d in ((1, 0, 0), (-1, 0, 0), (0, 0, 1), (0, 0, -1))]
         touch = [tuple(int(v) for v in q) for q in near + [n + (0, 1, 0) for n in near] + [p + (0, 2, 0)]]
