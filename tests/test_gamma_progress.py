@@ -249,8 +249,9 @@ def test_world_model_fits_static_and_periodic_not_noise():
 
 
 def small_cfg(tmp_path, **kw):
+    """A run of a few seconds, on one torch thread (train() sets cfg.threads, over conftest's one)."""
     base = dict(steps=600, prefill=200, eval_every=200, val_episodes=2, val_len=10, hidden=16, q_hidden=32,
-                batch=16, out=str(tmp_path), name="run", quiet=True)
+                batch=16, out=str(tmp_path), name="run", quiet=True, threads=1)
     return dataclasses.replace(gp.Config(), **{**base, **kw})
 
 
@@ -312,7 +313,9 @@ def test_end_to_end_outputs_resume_and_determinism(tmp_path):
         assert (out / f).exists(), f
     rows = read_csv(out / "metrics.csv")
     assert [int(r["step"]) for r in rows] == [200, 400, 600]
-    assert "final_val_chasing" in summary and summary["animate_noise_ratio"] >= 0
+    seen = np.load(out / "seen.npy")  # the visible quadrant of every step; mixture: quadrant 2 holds the noise
+    assert "final_val_chasing" in summary and len(seen) == 600
+    assert summary["animate_noise_ratio"] == pytest.approx(np.sum(seen == 3) / max(np.sum(seen == 2), 1))
     # same seed -> same metrics (other than the wall-clock speed)
     gp.train(dataclasses.replace(cfg, name="again", gif=False))
     again = read_csv(tmp_path / "again" / "metrics.csv")
@@ -381,6 +384,23 @@ def test_preset_paper_and_explicit_flags():
     assert gp.parse_config([]).steps == 20_000
 
 
+@pytest.mark.parametrize("world,noise", [("mixture", [2]), ("noise", [0, 1, 2])])
+def test_animate_noise_ratio_on_a_hand_made_seen_log(world, noise):
+    """Figure 4's ratio: steps with the animate quadrant 3 in view over steps with any noise quadrant in view."""
+    env = envs.PlayroomEnv(world, "chasing")
+    assert [k for k, b in enumerate(env.quadrant_behaviors) if b == "noise"] == noise
+    buf = gp.Replay(12, envs.OBS_DIM, 6)
+    buf.seen[0] = 3  # the reset's observation: not an action's, not counted
+    for seen in (3, 3, 0, 1, 2, 2, 3, -1, 3, 3, 1, 2):  # animate 5; quadrants 0, 1, 2: 1, 2, 3 steps
+        buf.add(np.zeros(envs.OBS_DIM), 0, seen)
+    row = gp.evaluate(gp.Config(), env, tiny_model(env), {}, buf, [])
+    assert row["animate_noise_ratio"] == pytest.approx({"mixture": 5 / 3, "noise": 5 / 6}[world])
+    buf = gp.Replay(3, envs.OBS_DIM, 6)
+    for seen in (3, 3, -1):
+        buf.add(np.zeros(envs.OBS_DIM), 0, seen)
+    assert gp.evaluate(gp.Config(), env, tiny_model(env), {}, buf, [])["animate_noise_ratio"] == 2.0  # no noise step
+
+
 def test_attention_differential():
     seen = np.array([3] * 500 + [0] * 500)
     d = gp.attention_differential(seen, window=500)
@@ -427,7 +447,8 @@ def test_gaze_habits():
 def test_a_checkpoint_written_by_the_script_resumes_from_the_library(tmp_path):
     # the checkpoint must hold plain data, not classes pickled as __main__.Replay
     flags = ["--steps", "300", "--prefill", "100", "--eval-every", "100", "--val-episodes", "1", "--val-len", "8",
-             "--hidden", "8", "--q-hidden", "16", "--batch", "8", "--out", str(tmp_path), "--name", "s", "--quiet"]
+             "--hidden", "8", "--q-hidden", "16", "--batch", "8", "--out", str(tmp_path), "--name", "s", "--quiet",
+             "--threads", "1"]
     subprocess.run([sys.executable, "gamma_progress.py", *flags], check=True, cwd=ROOT, capture_output=True)
     cfg = gp.parse_config(flags + ["--steps", "400", "--resume"])
     gp.train(cfg)
