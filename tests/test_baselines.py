@@ -90,8 +90,22 @@ def test_rnd_reward_falls_for_a_state_seen_many_times():
     with torch.no_grad():
         e1, novel = rnd.error(familiar[:1, -1]).item(), rnd.error(x[1:, -1]).mean().item()
     assert e1 < 0.2 * e0 and novel > 3 * e1
-    r = rnd.reward(x, a)
-    assert r.shape == (32,) and (r >= 0).all()
+
+
+def test_rnd_reward_is_the_squared_error_on_the_last_observation_normalised_and_clipped():
+    rnd = bl.RND(obs_dim=2, out_dim=2)
+    with torch.no_grad():
+        for p in [*rnd.target.parameters(), *rnd.predictor.parameters()]:
+            p.zero_()
+        rnd.target[0].weight[0, 0], rnd.target[2].weight[0, 0] = 1.0, 2.0  # f(z) = (2 relu(z_0), 0)
+        rnd.predictor[2].bias.copy_(torch.tensor([1.0, -1.0]))  # g(z) = (1, -1)
+    rms = rnd.obs_rms  # mean (1, 0), std (2, 1); a count so large that this batch does not move them
+    rms.mean, rms.var, rms.count = np.array([1.0, 0.0]), np.array([4.0, 1.0]), 1e12
+    x = torch.full((3, 6, 2), 50.0)  # (B, W, D): only each window's last observation is scored
+    x[:, -1] = torch.tensor([[5.0, 3.0], [100.0, 0.0], [-3.0, 0.0]])
+    r = rnd.reward(x, torch.zeros(3, 5, dtype=torch.long))
+    # z_0 = (o_0 - 1) / 2 clipped to [-5, 5]: 2, 5 (clipped from 49.5), -2; ||g - f||² = (1 - 2 relu(z_0))² + 1
+    assert torch.allclose(r, torch.tensor([9.0 + 1, 81.0 + 1, 1.0 + 1]), atol=1e-4)
 
 
 def test_rnd_reward_is_normalised_once_by_the_reward_scale(monkeypatch):
@@ -159,9 +173,41 @@ def test_every_signal_lives_on_the_runs_device(method):
     assert held and all(t.device.type == "meta" for t in held)
 
 
+def reward_update_reward(method, device):
+    """One AWML signal on `device`: its reward on a fixed batch, one update round as gamma_progress.train
+    runs it (δ's snapshot, the world model's Adam step, the signal's update), the reward again.
+    -> (reward before, reward after), on the CPU."""
+    wm = model().to(device)  # the same initial weights on every device
+    sig = bl.make_signal(wm, dataclasses.replace(bl.Config(), method=method))
+    x, a = (t.to(device) for t in seen_batch())
+    before = sig.reward(x, a)
+    per_sample = wm.loss(x, a)  # (K, B)
+    if hasattr(sig, "before_update"):
+        sig.before_update()
+    opt = gp.adam(wm.parameters(), 1e-2)
+    opt.zero_grad(set_to_none=True)
+    per_sample.sum(0).mean().backward()
+    opt.step()
+    sig.update(x, a, per_sample.detach())
+    after = sig.reward(x, a)
+    assert before.device == after.device == x.device and before.shape == after.shape == (len(x),)
+    return before.cpu(), after.cpu()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a second device (CUDA)")
+@pytest.mark.parametrize("method", ["gamma", "delta", "rnd", "disagreement", "adversarial"])
+def test_every_signal_rewards_and_updates_on_a_second_device_as_on_the_cpu(method):
+    cpu, cuda = reward_update_reward(method, "cpu"), reward_update_reward(method, "cuda")
+    assert not torch.allclose(cpu[0], cpu[1])  # the update changed the reward
+    for on_cpu, on_cuda in zip(cpu, cuda):  # float rounding differs by device; the progress rewards are
+        # differences of losses ~300 here, so they get an absolute tolerance too
+        assert torch.allclose(on_cuda, on_cpu, rtol=1e-3, atol=1e-2), (method, on_cpu, on_cuda)
+
+
 def small(tmp_path, **kw):
+    """A run of a few seconds, on one torch thread (train() sets cfg.threads, over conftest's one)."""
     base = dict(steps=400, prefill=200, eval_every=200, val_episodes=2, val_len=10, hidden=16, q_hidden=32,
-                batch=16, out=str(tmp_path), quiet=True)
+                batch=16, out=str(tmp_path), quiet=True, threads=1)
     return dataclasses.replace(bl.Config(), **{**base, **kw})
 
 
@@ -386,7 +432,7 @@ def test_sweep_runs_seed_by_seed(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("method", ["delta", "rnd", "disagreement"])  # signals with state (gamma: test_gamma_progress)
 def test_a_sweep_run_killed_part_way_goes_on_from_its_checkpoint_exactly(method, tmp_path, monkeypatch):
-    full, cut = (small(tmp_path / name, method=method, steps=200, prefill=60, eval_every=100, threads=1)
+    full, cut = (small(tmp_path / name, method=method, steps=200, prefill=60, eval_every=100)
                  for name in ("a", "b"))
     bl._run_quietly(full)
     make_signal, rounds = bl.make_signal, [0]
