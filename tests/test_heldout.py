@@ -1,7 +1,8 @@
 """Held-out evaluation in VoxelMine and RWM (RWM paper, Section 4 "Evaluation Metrics", Table 1):
-the seed discipline (training, tuning and evaluation worlds never meet), the paper's SVR on
-hand-made episodes, Eq. 8's two frontier readings on a hand-made grid, water physics, bad input,
-the executor's rule switches and the Table 1 aggregation."""
+the seed discipline (training, tuning and evaluation worlds never meet, spied on the resets the scripts
+make; an evaluation trains nothing), the paper's SVR on hand-made episodes, Eq. 8's two frontier
+readings on a hand-made grid, water physics, bad input, the executor's rule switches and the Table 1
+aggregation."""
 import json
 import math
 import os
@@ -9,11 +10,13 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import dreamer_lite
 import envs
 import rwm
 from envs import AIR, BEDROCK, DIAMOND, GOLD, IRON, LAVA, STONE, WATER, VoxelMineEnv
+from test_rwm import TINY
 
 A = {name: i for i, name in enumerate(envs.VOXELMINE_ACTIONS)}
 
@@ -33,9 +36,9 @@ def flat_env(ground=10, **kw):
 # -- seed discipline -------------------------------------------------------------------------------
 def test_training_worlds_never_reach_tuning_or_evaluation_worlds():
     assert envs.TRAIN_WORLDS.stop <= envs.TUNE_WORLDS.start < envs.TUNE_WORLDS.stop <= envs.EVAL_WORLDS_START
-    seeds, episodes = np.arange(0, 1000, 7), np.array([0, 1, 99_999, 100_002, 10 ** 6, 10 ** 7])
-    w = np.array([[envs.train_world(s, k) for k in episodes] for s in seeds])
-    assert w.min() >= 0 and w.max() < envs.TRAIN_WORLDS.stop
+    for seed in (0, 7, 999):  # a seed's episodes never replay a world, and seeds start in different ones
+        assert len({envs.train_world(seed, k) for k in range(20_000)}) == 20_000
+    assert len({envs.train_world(seed, 0) for seed in range(1000)}) == 1000
     env = VoxelMineEnv(size=16)
     env.reset(seed=123)
     drawn = []
@@ -95,6 +98,63 @@ def test_rwm_and_dreamer_train_on_training_worlds_and_refuse_training_worlds_for
         rwm.validate(rwm.Config(eval_seed=0))
     with pytest.raises(ValueError, match="ladder_seed must be >= 900,000"):
         dreamer_lite.validate(dreamer_lite.Config(env="VoxelMine-v0", ladder_episodes=5, ladder_seed=0))
+
+
+def test_dreamer_training_resets_draw_training_worlds_and_its_evaluations_do_not(tmp_path, monkeypatch):
+    """Every reset dreamer_lite.train makes of its training envs (the seeded first ones and the vector env's
+    autoresets) is a training world; its greedy evaluations use tuning worlds, Table 1 evaluation worlds."""
+    monkeypatch.chdir(tmp_path)
+    resets, vector_envs = [], []
+    reset, make_vector_env = VoxelMineEnv.reset, dreamer_lite.make_vector_env
+
+    def spy(self, *, seed=None, options=None):
+        out = reset(self, seed=seed, options=options)
+        self.max_steps = 15  # short episodes: a 120-step run ends several
+        resets.append((self, seed, self.world_seed))
+        return out
+    monkeypatch.setattr(VoxelMineEnv, "reset", spy)
+    monkeypatch.setattr(dreamer_lite, "make_vector_env", lambda cfg: vector_envs.append(make_vector_env(cfg))
+                        or vector_envs[-1])
+    cfg = dreamer_lite.Config(env="VoxelMine-v0", seed=4, num_envs=2, steps=120, prefill=32, deter=16, units=16,
+                              groups=4, classes=4, batch_size=2, seq_len=8, horizon=3, train_ratio=8, quiet=True,
+                              plots=False, eval_every=60, eval_episodes=1, ladder_episodes=1, name="heldout")
+    dreamer_lite.train(cfg)
+    training = [e.unwrapped for v in vector_envs for e in v.envs]
+    train = [(seed, w) for env, seed, w in resets if any(env is t for t in training)]
+    other = [w for env, _, w in resets if not any(env is t for t in training)]
+    assert [w for _, w in train[:2]] == dreamer_lite.train_seeds(cfg, 0)
+    assert len(train) >= 8 and sum(seed is None for seed, _ in train) >= 6  # the autoresets
+    assert all(w in envs.TRAIN_WORLDS for _, w in train)
+    assert other == [dreamer_lite.heldout_seed(cfg, 0)] * 2 + [envs.EVAL_WORLDS_START]  # 2 evaluations, Table 1
+    assert all(w in envs.TUNE_WORLDS for w in other[:2])
+
+
+def test_rwm_evaluation_leaves_the_learned_low_levels_replay_and_updates_unchanged(tmp_path, monkeypatch):
+    """rwm.train's evaluation (evaluate_run) acts with the learned low level, which stores nothing and
+    trains nothing there: its replay, counters and weights are those training left."""
+    calls, acts = [], []
+    evaluate_run, act = rwm.evaluate_run, rwm.LowLevelLearner.act
+
+    def state(learner):
+        params = torch.cat([p.detach().flatten() for m in learner.agent.modules().values()
+                            if isinstance(m, torch.nn.Module) for p in m.parameters()])
+        return learner.replay.size, learner.steps, learner.updates, learner.credit, params
+
+    def spy_evaluate(cfg, hl, run_dir, trained_steps, learner=None):
+        before, start = state(learner), len(acts)
+        out = evaluate_run(cfg, hl, run_dir, trained_steps, learner)
+        calls.append((before, state(learner), acts[start:]))
+        return out
+
+    monkeypatch.setattr(rwm, "evaluate_run", spy_evaluate)
+    monkeypatch.setattr(rwm.LowLevelLearner, "act", lambda self, s, row, learn: acts.append(learn)
+                        or act(self, s, row, learn))
+    rwm.main(["--steps", "120", "--out", str(tmp_path), "--name", "ll", "--low-level", "learned",
+              "--ll-prefill", "40", "--fig-every", "0"] + TINY)
+    [(before, after, learn)] = calls
+    assert before[0] > 0 and before[2] == (120 - 40) // 4  # training filled the replay and updated
+    assert len(learn) > 0 and not any(learn)  # the evaluation acted with the learner, in its no-learning mode
+    assert before[:4] == after[:4] and torch.equal(before[4], after[4])
 
 
 # -- SVR (Table 1): alive at the end of the time budget ------------------------------------------
@@ -166,10 +226,15 @@ def test_frontier_unknown_marks_cells_next_to_the_unknown_not_next_to_the_floor(
     expect = np.zeros_like(fr)
     expect[5, 3, :] = True                 # only the column next to x = 6, at feet level
     assert np.array_equal(fr, expect)
-    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(frontier="printed"), envs.SEMANTIC)
+    for rule, want in (("printed", printed), ("unknown", expect)):  # the constructor's graph() reads its rule
+        con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(S=S, frontier=rule), envs.SEMANTIC)
+        con.roi.grid[:] = g
+        con.roi.agent_pos = np.array([4, 3, 4])  # on the floor, in the middle of the known part
+        con.fuse(np.full((1, 1, 1), envs.UNKNOWN, np.uint8), np.array([4, 3, 4]))
+        con.graph()
+        assert np.array_equal(con.frontier, want), rule
     with pytest.raises(ValueError, match="unknown, printed"):
         rwm.EmbodiedGraphConstructor(rwm.GraphConfig(frontier="outward"), envs.SEMANTIC)
-    assert con.cfg.frontier == "printed"
 
 
 def test_graph_keeps_only_the_part_of_the_remembered_region_connected_to_the_agent():
@@ -240,11 +305,16 @@ def test_non_integer_actions_raise(action):
         env.step(action)
 
 
-def test_integer_like_actions_are_accepted():
-    env = VoxelMineEnv(size=16)
-    env.reset(seed=0)
-    for a in (1, np.int64(2), np.int32(3), np.array(0), np.uint8(1)):
-        env.step(a)
+def test_integer_like_actions_act_as_the_int_they_hold():
+    env, ref = VoxelMineEnv(size=16), VoxelMineEnv(size=16)
+    env.reset(seed=0), ref.reset(seed=0)
+    states = {(ref.agent_pos, ref.facing)}
+    for a in (1, np.int64(2), np.int32(3), np.array(0), np.uint8(1), np.int16(2), np.array(1, np.uint64)):
+        (obs, r, term, trunc, _), (want, r_ref, term_ref, trunc_ref, _) = env.step(a), ref.step(int(a))
+        assert all(np.array_equal(obs[k], want[k]) for k in want) and (r, term, trunc) == (r_ref, term_ref, trunc_ref)
+        assert (env.agent_pos, env.facing) == (ref.agent_pos, ref.facing)
+        states.add((ref.agent_pos, ref.facing))
+    assert len(states) >= 3  # the actions moved and turned the agent: none was read as a no-op
 
 
 @pytest.mark.parametrize("kw,msg", [({"size": 32.0}, "size"), ({"size": (32, 32.5, 32)}, "size"),
