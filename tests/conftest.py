@@ -24,3 +24,26 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords or "bench" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture
+def eval_outcomes(monkeypatch):
+    """Spies on VoxelMineEnv.step while the test runs. -> a function giving, over the episodes played so far
+    on evaluation worlds, {task: {"SR", "SVR"}} from each episode's last step info (what the env recorded:
+    the materials collected and whether the agent died), independently of any metrics helper."""
+    import envs
+    ends, step = [], envs.VoxelMineEnv.step
+
+    def spy(self, action):
+        out = step(self, action)
+        if (out[2] or out[3]) and self.world_seed >= envs.EVAL_WORLDS_START:
+            ends.append(out[4])
+        return out
+
+    monkeypatch.setattr(envs.VoxelMineEnv, "step", spy)
+
+    def outcomes():
+        assert ends, "no episode was played on an evaluation world"
+        return {t: {"SR": sum(t in e["collected_at"] for e in ends) / len(ends),
+                    "SVR": sum(not e["died"] for e in ends) / len(ends)} for t in envs.VOXELMINE_TASKS}
+    return outcomes

@@ -20,9 +20,9 @@ torch.set_num_threads(1)
 
 
 def tiny(**kw) -> dl.Config:
-    """A config small enough for a few-second run."""
+    """A config small enough for a few-second run, on one torch thread."""
     base = dict(deter=32, units=32, groups=4, classes=4, batch_size=4, seq_len=8, prefill=64, train_ratio=16,
-                horizon=5, log_every=50, ckpt_every=10_000, quiet=True)
+                horizon=5, log_every=50, ckpt_every=10_000, quiet=True, threads=1)
     return dl.Config(**{**base, **kw})
 
 
@@ -523,15 +523,19 @@ def cartpole_batch(B=4, T=8):
 @pytest.mark.skipif(not any(shutil.which(c) for c in ("g++", "clang++", "c++")), reason="needs a C++ compiler")
 def test_compiled_update_matches_eager():
     """--compile computes the eager update: same random draws (fallback_random), so after two updates the
-    losses and every parameter agree up to float rounding (a mis-wired compiled loss would not)."""
+    losses and every parameter agree up to float rounding (a mis-wired compiled loss would not), and it
+    really compiled (a fall-back to eager would warn, and agree trivially)."""
     env, batch = dl.make_env("CartPole-v1"), cartpole_batch()
     stats, params = [], []
     for compiled in (False, True):
         torch.manual_seed(0)
-        agent = dl.Agent(env.observation_space, 2, tiny(compile=compiled, imag_starts=16), torch.device("cpu"))
-        init = [p.detach().clone() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters()]
-        torch.manual_seed(1)
-        stats.append([agent.update(batch) for _ in range(2)])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            agent = dl.Agent(env.observation_space, 2, tiny(compile=compiled, imag_starts=16), torch.device("cpu"))
+            init = [p.detach().clone() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters()]
+            torch.manual_seed(1)
+            stats.append([agent.update(batch) for _ in range(2)])
+        assert not [str(w.message) for w in caught if "--compile" in str(w.message)]
         params.append([p.detach().clone() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters()])
     for eager, comp in zip(*stats):
         assert eager.keys() == comp.keys()
@@ -657,7 +661,7 @@ def test_target_return_logs_the_stopping_step_once(tmp_path, monkeypatch):
     assert steps[-1] == out["env_steps"] and len(steps) == len(set(steps))
 
 
-def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch):
+def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch, eval_outcomes):
     """ladder_table drives the agent through envs.evaluate (reset/act on single observations) and
     writes RWM Table 1: per task SR, SL, SVR over the episodes, reproducibly."""
     monkeypatch.chdir(tmp_path)
@@ -665,7 +669,9 @@ def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch):
     out = dl.train(cfg)
     table = out["table1"]
     assert set(table) == {"stone", "iron", "gold", "diamond"}
-    assert all(t["episodes"] == 1 and 0 <= t["SR"] <= 1 and 0 <= t["SVR"] <= 1 for t in table.values())
+    assert all(t["episodes"] == 1 for t in table.values())
+    played = eval_outcomes()  # what the evaluation episode's env recorded
+    assert {t: {k: table[t][k] for k in ("SR", "SVR")} for t in played} == played
     saved = dl.json.load(open(os.path.join(out["run_dir"], "eval.json")))
     assert saved["seeds"] == [1_000_005, 1_000_005] and saved["table1"]["stone"]["SR"] == table["stone"]["SR"]
     with pytest.raises(ValueError, match="needs a VoxelMine env"):

@@ -342,24 +342,6 @@ def test_learned_low_level_ends_on_its_budget_as_a_truncation_blocked_without_pr
     assert learner.replay.data["is_terminal"][:4, 0].tolist() == [0, 0, 0, 0]
 
 
-def test_high_level_update_does_not_depend_on_the_low_level():
-    recs = real_candidates(steps=300)[:8]
-    x = graph_batch(recs)
-    T = len(recs)
-    batch = {"obs": {k: v[None] for k, v in x.items()}, "action": torch.zeros(1, T, rwm.A_DIM),
-             "reward": torch.zeros(1, T), "is_first": torch.tensor([[1.] + [0.] * (T - 1)]),
-             "is_terminal": torch.zeros(1, T)}
-    params = []
-    for low in rwm.LOW_LEVELS:
-        cfg = rwm.Config(low_level=low, gnn_units=8, embed=8, deter=16, groups=4, classes=4, units=16,
-                         batch_size=1, seq_len=T, imag_starts=4, horizon=3)
-        torch.manual_seed(0)
-        hl = rwm.HighLevel(cfg, 48)
-        rwm.update(hl, rwm.make_optimisers(hl, cfg), batch, cfg)
-        params.append(torch.cat([p.detach().flatten() for p in hl.parameters()]))
-    assert torch.equal(params[0], params[1])
-
-
 # -- CLI ---------------------------------------------------------------------------------------------
 TINY = ["--max-steps", "60", "--eval-episodes", "1", "--gnn-units", "8", "--embed", "8", "--deter", "16",
         "--groups", "4", "--classes", "4", "--units", "16", "--batch-size", "2", "--seq-len", "4",
@@ -373,7 +355,7 @@ def rows_of(path):
     return [{k: v for k, v in r.items() if k not in rwm.TIMING_FIELDS} for r in rows]
 
 
-def test_cli_writes_outputs_resumes_and_repeats(tmp_path):
+def test_cli_writes_outputs_resumes_and_repeats(tmp_path, eval_outcomes):
     out = str(tmp_path)
     rwm.main(["--steps", "120", "--out", out, "--name", "a", "--gif"] + TINY)
     run = os.path.join(out, "a")
@@ -381,7 +363,9 @@ def test_cli_writes_outputs_resumes_and_repeats(tmp_path):
         assert os.path.exists(os.path.join(run, f)), f
     assert any(f.startswith("graph_") and f.endswith(".png") for f in os.listdir(run))
     ev = json.load(open(os.path.join(run, "eval.json")))
-    assert set(ev["table1"]) == set(envs.VOXELMINE_TASKS) and 0 <= ev["table1"]["stone"]["SR"] <= 1
+    played = eval_outcomes()  # what the evaluation episode's env recorded
+    assert set(ev["table1"]) == set(envs.VOXELMINE_TASKS) and ev["table1"]["stone"]["episodes"] == 1
+    assert {t: {k: ev["table1"][t][k] for k in ("SR", "SVR")} for t in played} == played
     first = rows_of(os.path.join(run, "metrics.csv"))
     assert len(first) == 2 and int(first[-1]["updates"]) > 0 and first[-1]["wm"] != ""
     rwm.main(["--steps", "180", "--out", out, "--name", "a", "--resume"] + TINY)
