@@ -117,7 +117,7 @@ def test_dreamer_training_resets_draw_training_worlds_and_its_evaluations_do_not
                         or vector_envs[-1])
     cfg = dreamer_lite.Config(env="VoxelMine-v0", seed=4, num_envs=2, steps=120, prefill=32, deter=16, units=16,
                               groups=4, classes=4, batch_size=2, seq_len=8, horizon=3, train_ratio=8, quiet=True,
-                              plots=False, eval_every=60, eval_episodes=1, ladder_episodes=1, name="heldout")
+                              plots=False, eval_every=60, eval_episodes=1, ladder_episodes=1, threads=1, name="heldout")
     dreamer_lite.train(cfg)
     training = [e.unwrapped for v in vector_envs for e in v.envs]
     train = [(seed, w) for env, seed, w in resets if any(env is t for t in training)]
