@@ -391,6 +391,17 @@ def _angle_diff_deg(a, b):
     return (a - b + 180.0) % 360.0 - 180.0
 
 
+def nearest_quadrant(gaze_deg):
+    """The quadrant k whose play area's bearing 45 + 90 k degrees is nearest the gaze (0..3)."""
+    return int(round((gaze_deg - 45.0) / 90.0)) % 4
+
+
+def gazed_quadrant(gaze_deg, fov_deg=FOV_DEG):
+    """The quadrant whose play-area centre lies within the field of view of gaze_deg (-1 if none)."""
+    k = nearest_quadrant(gaze_deg)
+    return k if abs(_angle_diff_deg(45.0 + 90.0 * k, gaze_deg)) <= fov_deg / 2 else -1
+
+
 class PlayroomEnv(gym.Env):
     """The AWML playroom (Section 3, Figure 1): a curious agent at the centre rotates its gaze.
 
@@ -556,10 +567,8 @@ class PlayroomEnv(gym.Env):
 
     # -- what the curious agent sees ---------------------------------------------------------------
     def gazed_quadrant(self, gaze_deg=None):
-        """Quadrant whose area centre lies within the FOV (-1 if none)."""
-        g = self.gaze_deg if gaze_deg is None else gaze_deg
-        k = int(round((g - 45.0) / 90.0)) % 4  # nearest area bearing 45 + 90 k
-        return k if abs(_angle_diff_deg(45.0 + 90.0 * k, g)) <= FOV_DEG / 2 else -1
+        """Quadrant whose area centre lies within the FOV of the gaze (now, or gaze_deg) (-1 if none)."""
+        return gazed_quadrant(self.gaze_deg if gaze_deg is None else gaze_deg)
 
     def visible(self, gaze_deg=None):
         """(N_SLOTS,) list of 0.0/1.0: present, centre inside the FOV, not behind an occluder.
@@ -567,7 +576,7 @@ class PlayroomEnv(gym.Env):
         bearings 90 deg apart, the FOV +-25 deg), so only its slots are tested."""
         g = self.gaze_deg if gaze_deg is None else gaze_deg
         m = [0.0] * N_SLOTS
-        k = int(round((g - 45.0) / 90.0)) % 4
+        k = nearest_quadrant(g)
         for s in self.slot_list[self.first_body[k]:self.first_body[k + 1]]:
             x, z = self.pos[s]
             if abs(_angle_diff_deg(math.degrees(math.atan2(z, x)), g)) <= FOV_DEG / 2 and \

@@ -345,3 +345,17 @@ def test_bad_inputs_raise_value_error():
         with pytest.raises(ValueError, match="0..8"):
             env.step(bad)
     env.step(np.int64(3))  # numpy integers are fine
+
+
+def test_gazed_quadrant_is_the_area_whose_centre_is_in_the_field_of_view():
+    """One gaze-to-quadrant function (the env's attribute, its info and the analysis scripts use it):
+    quadrant k exactly when the area's bearing 45 + 90 k is within FOV / 2 of the gaze, else -1."""
+    for g in np.arange(0.0, 360.0, 0.5):
+        want = [k for k in range(4) if abs((envs.Area(k).bearing_deg - g + 180) % 360 - 180) <= envs.FOV_DEG / 2]
+        assert envs.gazed_quadrant(g) == (want[0] if want else -1), g
+        dist = [abs((45 + 90 * k - g + 180) % 360 - 180) for k in range(4)]
+        assert dist[envs.nearest_quadrant(g)] == min(dist), g  # ties (g = 90 j) go either way
+    env = PlayroomEnv()
+    env.reset(seed=0)
+    assert env.gazed_quadrant(315.0) == 3 and env.gazed_quadrant(0.0) == -1
+    assert env.gazed == envs.gazed_quadrant(env.gaze_deg)
