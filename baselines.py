@@ -37,19 +37,19 @@ class Config(gp.Config):
     method: str = arg("rnd", "curiosity signal", choices=METHODS)
     delta: int = arg(1, "δ-Progress: θ_old is the world model δ updates ago (Eq. 3; the paper uses 1..3)")
     ensemble: int = arg(3, "Disagreement: N world models (the paper's best, N = 3)")
-    rnd_dim: int = arg(64, "RND: output width of the random target network")
     out: str = arg("runs/baselines", "parent folder of the run folder")
 
 
 # -- curiosity signals ---------------------------------------------------------------------------------
-# Each: reward(x, a) -> (B,) for windows x (B, W, D), a (B, W - 1); update(x, a, wm_loss) after every
-# world-model update on the batch b_j; trains_controller; state_dict / load_state_dict for checkpoints.
+# Each is a gp.Signal: reward(x, a) -> (B,) for fresh windows x (B, W, D), a (B, W - 1); score(x, a), the same
+# without side effects; before_update() / update(x, a) around every world-model step on the batch b_j;
+# trains_controller; rescores_replay; state_dict / load_state_dict for checkpoints.
 
 
 class DeltaProgress(gp.GammaProgress):
     """δ-Progress (Eq. 3; Achiam & Sastry 2017, Graves et al. 2017): θ_new = θ_k, θ_old = θ_{k-δ}, the
-    world model δ updates ago; reward L(θ_old) - L(θ_new). Keeps exactly δ snapshots θ_{k-δ}..θ_{k-1}
-    (memory O(δ), the limitation Section 4 names)."""
+    world model δ updates ago; reward L(θ_old) - L(θ_new), per window or per group as γ-Progress's
+    (group_rate). Keeps exactly δ snapshots θ_{k-δ}..θ_{k-1} (memory O(δ), the limitation Section 4 names)."""
 
     def __init__(self, world_model, delta=1, ce_weight=1.0, group_rate=0.01):
         super().__init__(world_model, gamma=0.0, ce_weight=ce_weight, group_rate=group_rate)  # as γ-Progress
@@ -60,7 +60,7 @@ class DeltaProgress(gp.GammaProgress):
         self.snapshots.append({k: v.clone() for k, v in self.theta_new.state_dict().items()})  # θ_{k-1}
 
     @torch.no_grad()
-    def update(self, x, a, wm_loss):
+    def update(self, x, a):
         self.theta_old.load_state_dict(self.snapshots[0])  # θ_{k-δ} (θ_0 until δ updates have happened)
 
     def state_dict(self):
@@ -71,37 +71,27 @@ class DeltaProgress(gp.GammaProgress):
         self.snapshots = deque(state["snapshots"], maxlen=self.delta)
 
 
-class Adversarial:
+class Adversarial(gp.Signal):
     """Adversarial curiosity (Eq. 8; Stadie et al. 2015, Pathak et al. 2017): reward = the current world
     model's ℓ2 prediction loss on the latest window (Section 6), i.e. L(θ_new)'s masked position error
-    Σ_t' Σ_i m_t',i ||ĉ_t',i - c_t',i||², without the mask cross-entropy. x (B, W, D), a (B, W - 1) -> (B,)."""
-
-    trains_controller = True
+    Σ_t' Σ_i m_t',i ||ĉ_t',i - c_t',i||², without the mask cross-entropy. world_model: θ_new (its
+    loss(x, a, ce_weight) -> (K, B)); x (B, W, D), a (B, W - 1) -> (B,)."""
 
     def __init__(self, world_model):
         self.theta_new = world_model
 
     @torch.no_grad()
-    def reward(self, x, a):
+    def score(self, x, a):
         return self.theta_new.loss(x, a, ce_weight=0.0).sum(0)  # Section 6: "the ℓ2 prediction loss"
 
-    def update(self, x, a, wm_loss):
-        pass
 
-    def state_dict(self):
-        return {}
-
-    def load_state_dict(self, state):
-        pass
-
-
-class RandomGaze(Adversarial):
+class RandomGaze(gp.Signal):
     """Random: uniform actions among the 9 rotations; the controller is never trained (the loop skips
     its updates); the reward is 0 (nothing reads it)."""
 
     trains_controller = False
 
-    def reward(self, x, a):
+    def score(self, x, a):
         return x.new_zeros(len(x))
 
 
@@ -119,14 +109,13 @@ class RunningMeanStd:
         self.count = total
 
 
-class RND:
+class RND(gp.Signal):
     """Random Network Distillation (Burda et al. 2018): a frozen random target f and a trained
     predictor g on the (running-normalised, clipped to ±5) latest observation; reward ||g(x) - f(x)||².
     Burda et al. divide it by the running std of the discounted intrinsic return; here the training loop's
     RewardScale divides it by its running RMS, as it does every other signal, so it is normalised once and
-    the same way as the methods it is compared with. reward(x, a): x (B, W, D) -> (B,)."""
-
-    trains_controller = True
+    the same way as the methods it is compared with. obs_dim: D; out_dim: f's and g's output width.
+    reward(x, a) (updates the observation statistics) and score(x, a): x (B, W, D) -> (B,)."""
 
     def __init__(self, obs_dim, out_dim=64, lr=1e-4, seed=0, device="cpu"):
         g = torch.Generator().manual_seed(seed + 1)
@@ -137,7 +126,7 @@ class RND:
                 p.copy_(torch.randn(p.shape, generator=g) / np.sqrt(p.shape[-1]))
         self.target.requires_grad_(False).to(device)
         self.predictor.to(device)
-        self.opt = gp.adam(self.predictor.parameters(), lr)
+        self.opt = torch.optim.Adam(self.predictor.parameters(), lr=lr, fused=True)
         self.obs_rms = RunningMeanStd(obs_dim)
 
     def _norm(self, obs):  # (B, D)
@@ -152,11 +141,14 @@ class RND:
 
     @torch.no_grad()
     def reward(self, x, a):
-        obs = x[:, -1]  # the observation each window ends with
-        self.obs_rms.update(obs.cpu().numpy())
-        return self.error(obs)  # raw: RewardScale is its only normalisation
+        self.obs_rms.update(x[:, -1].cpu().numpy())  # the observation each window ends with
+        return self.score(x, a)  # raw: RewardScale is its only normalisation
 
-    def update(self, x, a, wm_loss):
+    @torch.no_grad()
+    def score(self, x, a):
+        return self.error(x[:, -1])
+
+    def update(self, x, a):
         loss = self.error(x[:, -1]).mean()
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -172,28 +164,27 @@ class RND:
         vars(self.obs_rms).update(s["obs_rms"])
 
 
-class Disagreement:
+class Disagreement(gp.Signal):
     """Disagreement (Pathak et al. 2019, Eq. 9): N world models trained on bootstrapped resamples of
     each batch; reward = variance across members of the outputs that the world-model loss L scores: the
     positions of the agents in view (m = 1) and the mask probabilities of all real agents, summed over
-    the output window, agents and components. x (B, W, D), a (B, W - 1) -> (B,)."""
-
-    trains_controller = True
+    the output window, agents and components. make_model() -> a fresh world model (forward, targets,
+    loss, slot_valid as gp.ComponentWorldModel's). x (B, W, D), a (B, W - 1) -> (B,)."""
 
     def __init__(self, make_model, n=3, lr=1e-3, seed=0, device="cpu"):
         self.members = [make_model().to(device) for _ in range(n)]  # independent initialisations
-        self.opts = [gp.adam(m.parameters(), lr) for m in self.members]
+        self.opts = [torch.optim.Adam(m.parameters(), lr=lr, fused=True) for m in self.members]
         self.gen = torch.Generator().manual_seed(seed + 2)  # bootstrap draws on the CPU, the same on any device
 
     @torch.no_grad()
-    def reward(self, x, a):
+    def score(self, x, a):
         pos, logit = zip(*(member(x, a) for member in self.members))  # N x (K, B, τ_out, S, 2), N x (K, B, τ_out, S)
         _, m = self.members[0].targets(x)  # (K, B, τ_out, S): L scores an agent's position only where m = 1
         var_pos = torch.stack(pos).var(0, unbiased=False).sum(-1) * m  # Eq. 9 on the scored positions
         var_mask = torch.sigmoid(torch.stack(logit)).var(0, unbiased=False)
         return ((var_pos + var_mask) * self.members[0].slot_valid[:, None, None]).sum((0, 2, 3))  # (B,)
 
-    def update(self, x, a, wm_loss):
+    def update(self, x, a):
         for m, opt in zip(self.members, self.opts):
             idx = torch.randint(len(x), (len(x),), generator=self.gen)  # bootstrap
             loss = m.loss(x[idx], a[idx]).sum(0).mean()
@@ -220,11 +211,11 @@ def make_signal(world_model, cfg):
     if cfg.method == "adversarial":
         return Adversarial(world_model)
     if cfg.method == "random":
-        return RandomGaze(world_model)
+        return RandomGaze()
     device = world_model.slot_valid.device  # every signal lives where θ_new does
     if cfg.method == "rnd":
-        return RND(envs.OBS_DIM, cfg.rnd_dim, seed=cfg.seed, device=device)
-    return Disagreement(lambda: gp.ComponentWorldModel(*world_model.init_args), cfg.ensemble, cfg.wm_lr, cfg.seed,
+        return RND(envs.OBS_DIM, seed=cfg.seed, device=device)
+    return Disagreement(lambda: gp.ComponentWorldModel(**world_model.init_args), cfg.ensemble, cfg.wm_lr, cfg.seed,
                         device)
 
 
@@ -272,6 +263,8 @@ def _done(cfg):
 
 # config.json fields that do not change a run's numbers (out: a sweep folder moved elsewhere holds the same runs)
 IGNORED_FIELDS = ("quiet", "resume", "out")
+# fields that config.json files written before their removal hold, with the value the code now always uses
+REMOVED_FIELDS = {"gamma_fast": 0.0, "credit_frames": "shown", "rnd_dim": 64}
 SWEEP_AXES = ("method", "world", "animate", "stochastic", "seed", "steps", "out", "name")  # not for --set
 
 
@@ -281,15 +274,15 @@ def stale_runs(configs):
     as its default (new fields default to the old behaviour). Returns a list of (run folder, first
     differing field)."""
     stale = []
-    defaults = json.loads(json.dumps(dataclasses.asdict(type(configs[0])()))) if configs else {}
+    defaults = {**REMOVED_FIELDS, **json.loads(json.dumps(dataclasses.asdict(type(configs[0])())))} if configs else {}
     for c in configs:
         path = os.path.join(run_dir(c), "config.json")
         if not os.path.exists(path):
             continue
         with open(path) as f:
             have = {**defaults, **json.load(f)}
-        want = json.loads(json.dumps({**dataclasses.asdict(dataclasses.replace(c, out=os.path.join(c.out, c.method))),
-                                      "method": c.method}))
+        want = json.loads(json.dumps({**REMOVED_FIELDS, **dataclasses.asdict(dataclasses.replace(
+            c, out=os.path.join(c.out, c.method))), "method": c.method}))
         diff = [k for k in sorted(set(want) | set(have)) if k not in IGNORED_FIELDS and want.get(k) != have.get(k)]
         if diff:
             stale.append((run_dir(c), diff[0]))

@@ -1,6 +1,6 @@
-"""γ-Progress Active World Model Learning (Kim et al., ICML 2020), all of it in this file.
+"""γ-Progress Active World Model Learning (Kim et al., ICML 2020, arXiv:2007.07853), all of it in this file.
 
-Read with the paper (arXiv:2007.07853): Section 4 (Eq. 3-6), Section 5 and Algorithm 1.
+Read with the paper: Section 4 (Eq. 3-6), Section 5 and Algorithm 1.
 A curious agent at the centre of the Playroom (envs.py) rotates its gaze; a world model of one
 LSTM component per behaviour group I_k learns to predict the agents it sees; a DQN controller is
 rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential moving average of θ_new:
@@ -42,38 +42,35 @@ def arg(default, help, **kw):
 
 @dataclass
 class Config:
-    world: str = arg("mixture", "Playroom world: static/periodic/noise/animate, or three noise + animate",
-                     choices=tuple(envs.WORLDS))
-    animate: str = arg("chasing", "animate behaviour of quadrant 3", choices=envs.ANIMATE)
-    stochastic: bool = arg(False, "stochastic variants of the behaviours")
-    steps: int = arg(20_000, "environment steps")
+    world: str = arg("mixture", "Playroom world (Section 3): mixture = static, periodic, noise, animate; "
+                                "noise = three noise behaviours + animate", choices=tuple(envs.WORLDS))
+    animate: str = arg("chasing", "the animate behaviour of quadrant 3 (Section 3)", choices=envs.ANIMATE)
+    stochastic: bool = arg(False, "the stochastic variants of the behaviours (Section 3)")
+    steps: int = arg(20_000, "environment steps (Algorithm 1's k)")
     seed: int = arg(0, "seeds numpy, torch and the env")
-    gamma: float = arg(0.9995, "Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new after every world-model update")
+    gamma: float = arg(0.9995, "γ of Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new after every world-model update")
     theta_old: str = arg("ema", "θ_old as Eq. 5 started at θ_old = θ_0, which keeps γ^k of the random init (ema), "
                                 "or Eq. 4's mixture of θ_1..θ_k, weights γ^(k-i) normalised to sum 1 (mixture); "
                                 "see the README", choices=("ema", "mixture"))
-    gamma_fast: float = arg(0.0, "not in the paper: reward against θ_fast, an EMA of θ_new at this rate (0: θ_new)")
     group_rate: float = arg(0.01, "per-group progress (not in the paper, see the README): reward Σ_k f_k ρ_k, ρ_k an "
-                                  "EMA of group k's progress at this rate per window (0: Eq. 6 per window, as printed)")
-    credit_frames: str = arg("shown", "with --group-rate > 0, f_k counts the output frames that show group k's agents "
-                                      "(shown) or whose gaze rests on quadrant k, hidden agents included (gazed)",
-                             choices=("shown", "gazed"))
-    tau_in: int = arg(4, "world-model input window τ_in (steps)")
-    tau_out: int = arg(2, "world-model output window τ_out (steps)")
-    hidden: int = arg(64, "LSTM and MLP width of each component network")
-    wm_lr: float = arg(1e-3, "world-model Adam step size η_ω")
-    batch: int = arg(64, "windows per update (world model and DQN share the batch b_j, Algorithm 1)")
-    buffer: int = arg(0, "replay: sample from the most recent N steps (0: all of them)")
-    update_every: int = arg(4, "env steps per update round (1: every step; see the README for why 4)")
-    updates: int = arg(1, "M: updates per round (Algorithm 1)")
-    q_hidden: int = arg(512, "controller MLP width (Section 5: 2 layers of 512)")
-    q_lr: float = arg(1e-4, "DQN Adam step size η_Q")
-    q_discount: float = arg(0.9, "DQN discount of the curiosity reward")
-    q_nstep: int = arg(1, "DQN n-step return (1: the one-step DQN of Algorithm 1; not in the paper)")
-    target_every: int = arg(250, "DQN updates between target-network syncs")
-    eps_start: float = arg(1.0, "ε-greedy: initial ε")
-    eps_end: float = arg(0.05, "ε-greedy: final ε")
-    eps_decay: float = arg(0.2, "ε-greedy: fraction of the run over which ε decays linearly")
+                                  "EMA of component k's progress (Eq. 6) at this rate per window, f_k the share of "
+                                  "the window's output frames that show group k (0: Eq. 6 per window, as printed)")
+    tau_in: int = arg(4, "τ_in: the world model's input window x_{t-τin:t} (steps, Section 4)")
+    tau_out: int = arg(2, "τ_out: the world model's output window x_{t:t+τout} (steps, Section 4)")
+    hidden: int = arg(64, "LSTM and MLP width of each component network ω_θk (Section 5)")
+    wm_lr: float = arg(1e-3, "η_ω: the world model's Adam step size (Algorithm 1)")
+    batch: int = arg(64, "windows in the batch b_j ~ B that the world model and the DQN share (Algorithm 1)")
+    buffer: int = arg(0, "buffer B: sample b_j from the most recent N steps (0: all of them)")
+    update_every: int = arg(4, "env steps per round of M updates (1: every step, as printed; the README shows why 4)")
+    updates: int = arg(1, "M: world-model and DQN updates per round (Algorithm 1's for j = 1..M)")
+    q_hidden: int = arg(512, "width of the controller Q_φ's 2-layer MLP (Section 5: 512)")
+    q_lr: float = arg(1e-4, "η_Q: the DQN's Adam step size (Algorithm 1)")
+    q_discount: float = arg(0.9, "discount of the controller's return of curiosity rewards (DQN)")
+    q_nstep: int = arg(1, "n-step DQN return (1: the one-step DQN of Algorithm 1; not in the paper)")
+    target_every: int = arg(250, "DQN updates between syncs of the target Q-network (Mnih et al. 2015)")
+    eps_start: float = arg(1.0, "ε-greedy(Q_φ, ε) of Algorithm 1: initial ε")
+    eps_end: float = arg(0.05, "ε-greedy: final ε (the floor of both schedules)")
+    eps_decay: float = arg(0.2, "ε-greedy: fraction of the run over which ε falls linearly (our schedule)")
     eps_per_step: float = arg(0.0, "Algorithm 1's ε <- ε - this per env step, floored at --eps-end (printed: 0.0001); "
                                    "0: the --eps-decay schedule")
     absolute_pos: bool = arg(False, "the world model predicts absolute positions (default: displacements from the "
@@ -81,11 +78,14 @@ class Config:
     q_reward: str = arg("current", "with --group-rate > 0, the DQN replays a window with its reward Σ_k f_k ρ_k under "
                                    "the current ρ (current) or as stored when it was collected (stored, Algorithm 1)",
                         choices=("current", "stored"))
-    reward_mask_weight: float = arg(1.0, "weight of the mask cross-entropy in the progress reward (1: the paper's L)")
-    reward_norm: float = arg(1e-3, "divide rewards by their running RMS, an EMA of this rate per step (0: off)")
-    prefill: int = arg(500, "random steps before the first update")
-    eval_every: int = arg(1000, "steps between evaluations (validation loss, attention, checkpoint)")
-    val_episodes: int = arg(8, "validation trajectories per behaviour")
+    reward_mask_weight: float = arg(1.0, "weight of the mask cross-entropy inside the L of the progress reward "
+                                         "(1: the paper's L; 0: positions only)")
+    reward_norm: float = arg(1e-3, "divide rewards by their running RMS, an EMA of this rate per step (0: off; "
+                                   "not in the paper)")
+    prefill: int = arg(500, "uniform random steps before the first update")
+    eval_every: int = arg(1000, "steps between evaluations (validation loss L_μ of Section 6, attention) "
+                                "and checkpoints")
+    val_episodes: int = arg(8, "validation trajectories μ per behaviour (Section 6)")
     val_len: int = arg(40, "steps per validation trajectory")
     device: str = arg("auto", "auto | cpu | cuda", choices=("auto", "cpu", "cuda"))
     threads: int = arg(2, "torch CPU threads (2: 237 vs 203 steps/s on an idle 2-core laptop; use 1 when other jobs run)")
@@ -109,60 +109,11 @@ PRESETS = {
                     eps_per_step=1e-4, absolute_pos=True),
 }
 
-
-def preset_values(preset, presets=PRESETS):
-    """The field values of a comma-separated list of presets, later ones winning ('' -> {})."""
-    names = [n for n in preset.split(",") if n]
-    unknown = [n for n in names if n not in presets]
-    if unknown:
-        raise ValueError(f"unknown preset {unknown[0]!r}; allowed: {', '.join(presets)} (comma-separated)")
-    return {k: v for n in names for k, v in presets[n].items()}
-
-
-def check(cfg):
-    """Impossible configs, as one message (None if fine)."""
-    problems = [f"--{k.replace('_', '-')} must be >= {lo}" for k, lo in
-                (("steps", 1), ("tau_in", 1), ("tau_out", 1), ("hidden", 1), ("batch", 1), ("update_every", 1),
-                 ("updates", 1), ("q_hidden", 1), ("q_nstep", 1), ("target_every", 1), ("eval_every", 1), ("val_episodes", 1),
-                 ("threads", 1), ("buffer", 0), ("prefill", 0)) if getattr(cfg, k) < lo]
-    problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "gamma_fast", "group_rate", "eps_start", "eps_end", "eps_decay", "q_discount", "eps_per_step")
-                 if not 0.0 <= getattr(cfg, k) <= 1.0]
-    if cfg.val_len < cfg.tau_in + cfg.tau_out:
-        problems.append("--val-len must be >= tau_in + tau_out")
-    if cfg.buffer and cfg.buffer < cfg.batch + cfg.tau_in + cfg.tau_out:
-        problems.append("--buffer must hold at least batch + tau_in + tau_out steps")
-    return "; ".join(problems) or None
-
-
-def parse_config(argv=None, config_cls=Config, presets=PRESETS, description=__doc__):
-    """argparse generated from the dataclass; a preset fills what the command line leaves unset."""
-    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
-    for f in dataclasses.fields(config_cls):
-        flag, meta = "--" + f.name.replace("_", "-"), dict(f.metadata)
-        meta["help"] += f" (default: {f.default!r})"
-        if f.type in (bool, "bool"):
-            p.add_argument(flag, action="store_true", default=argparse.SUPPRESS, **meta)
-        else:
-            p.add_argument(flag, type=type(f.default), default=argparse.SUPPRESS, **meta)
-    given = vars(p.parse_args(argv))
-    try:
-        cfg = dataclasses.replace(config_cls(), **preset_values(given.get("preset", ""), presets))
-    except ValueError as e:
-        p.error(str(e))
-    cfg = dataclasses.replace(cfg, **given)
-    problem = check(cfg)
-    if problem:
-        p.error(problem)
-    return cfg
-
-
 # -- world model (Section 5) ----------------------------------------------------------------------
 # x_t = (x_ext, x_aux, x_ego) from the env's encoding oracle; x_ext = (c_t, m_t) per agent slot.
 # An unseen agent's slot carries zeros with m = 0 (what the env reports). The paper feeds the model's
 # own previous prediction c̃ instead; we do not, because replayed windows would then depend on the
 # model that was current when they were collected, and the mask already tells the LSTM "missing".
-
-N_ACTIONS = len(envs.GAZE_STEPS_DEG)
 
 
 def split_obs(x, n_slots):
@@ -178,24 +129,30 @@ class ComponentWorldModel(nn.Module):
     multiplied with torch.bmm), so K small networks cost about as much as one.
 
     groups: K lists of slot indices (I_k), each padded to S = max |I_k| slots with a validity mask.
-    forward(x, a): x (B, τ_in + τ_out, D) observation windows, a (B, τ_in + τ_out - 1) actions
+    n_slots: N agent slots of x_ext; obs_dim: D = 3 N + |x_aux| + |x_ego| (split_obs's layout).
+    pos_scale: multiplies the observation's positions (the room's half side: metres); n_actions: the
+      controller's discrete actions, fed one-hot. displacement: positions are predicted as offsets from
+      the last input frame (default) or absolute.
+    forward(x, a): x (B, τ_in + τ_out, D) observation windows, a (B, τ_in + τ_out - 1) int64 actions
       (a[:, j] leads from x[:, j] to x[:, j + 1]). Returns positions (K, B, τ_out, S, 2), in the
-      observation's units times `pos_scale`, and mask logits (K, B, τ_out, S) for x[:, τ_in:].
-      displacement: positions as offsets from the last input frame (default) or absolute.
+      observation's units times pos_scale, and mask logits (K, B, τ_out, S) for x[:, τ_in:].
+    loss(x, a) -> (K, B): Section 5's L per component and window.
     """
 
-    def __init__(self, groups, n_slots, obs_dim, tau_in, tau_out, hidden=64, pos_scale=envs.ROOM_HALF,
+    def __init__(self, groups, n_slots, obs_dim, tau_in, tau_out, hidden=64, *, pos_scale, n_actions,
                  displacement=True):
         super().__init__()
-        self.init_args = (groups, n_slots, obs_dim, tau_in, tau_out, hidden, pos_scale, displacement)  # a fresh copy
+        self.init_args = dict(groups=groups, n_slots=n_slots, obs_dim=obs_dim, tau_in=tau_in, tau_out=tau_out,
+                              hidden=hidden, pos_scale=pos_scale, n_actions=n_actions, displacement=displacement)
         self.displacement = displacement
         K, S = len(groups), max(len(g) for g in groups)
         idx = torch.tensor([g + [g[0]] * (S - len(g)) for g in groups])  # (K, S) padded with a real slot
         self.register_buffer("slot_idx", idx)
         self.register_buffer("slot_valid", torch.tensor([[j < len(g) for j in range(S)] for g in groups]).float())
-        self.n_slots, self.tau_in, self.tau_out, self.pos_scale = n_slots, tau_in, tau_out, pos_scale
+        self.n_slots, self.tau_in, self.tau_out = n_slots, tau_in, tau_out
+        self.pos_scale, self.n_actions = pos_scale, n_actions
         rest = obs_dim - 3 * n_slots
-        n_in, H = 3 * S + rest + N_ACTIONS, hidden
+        n_in, H = 3 * S + rest + n_actions, hidden
 
         def stacked(*shape, fan_in):  # K independent weight tensors, PyTorch's default uniform init
             return nn.Parameter(torch.empty(K, *shape).uniform_(-1 / math.sqrt(fan_in), 1 / math.sqrt(fan_in)))
@@ -203,18 +160,18 @@ class ComponentWorldModel(nn.Module):
         self.w_ih = nn.ParameterList([stacked(n_in, 4 * H, fan_in=H), stacked(H, 4 * H, fan_in=H)])
         self.w_hh = nn.ParameterList([stacked(H, 4 * H, fan_in=H), stacked(H, 4 * H, fan_in=H)])
         self.b = nn.ParameterList([stacked(1, 4 * H, fan_in=H), stacked(1, 4 * H, fan_in=H)])
-        n_mlp = H + (tau_out - 1) * N_ACTIONS
+        n_mlp = H + (tau_out - 1) * n_actions
         self.w1, self.b1 = stacked(n_mlp, H, fan_in=n_mlp), stacked(1, H, fan_in=n_mlp)
         self.w2, self.b2 = stacked(H, tau_out * S * 3, fan_in=H), stacked(1, tau_out * S * 3, fan_in=H)
 
     def component_inputs(self, x, a):
-        """Per-component LSTM inputs (K, B, τ_in, n_in) and future one-hot actions (B, (τ_out-1)·9)."""
+        """Per-component LSTM inputs (K, B, τ_in, n_in) and future one-hot actions (B, (τ_out-1)·A)."""
         c, m, rest = split_obs(x[:, :self.tau_in], self.n_slots)  # (B, τ_in, N, 2), (B, τ_in, N), (B, τ_in, R)
-        onehot = F.one_hot(a, N_ACTIONS).float()  # (B, τ_in + τ_out - 1, 9)
+        onehot = F.one_hot(a, self.n_actions).float()  # (B, τ_in + τ_out - 1, A)
         K, S = self.slot_idx.shape
         ck = c[:, :, self.slot_idx].permute(2, 0, 1, 3, 4).flatten(3)  # (K, B, τ_in, 2S)
         mk = m[:, :, self.slot_idx].permute(2, 0, 1, 3)  # (K, B, τ_in, S)
-        shared = torch.cat([rest, onehot[:, :self.tau_in]], -1).expand(K, -1, -1, -1)  # (K, B, τ_in, R + 9)
+        shared = torch.cat([rest, onehot[:, :self.tau_in]], -1).expand(K, -1, -1, -1)  # (K, B, τ_in, R + A)
         return torch.cat([ck, mk, shared], -1), onehot[:, self.tau_in:].flatten(1)
 
     def lstm(self, inp):
@@ -236,9 +193,9 @@ class ComponentWorldModel(nn.Module):
         return h
 
     def forward(self, x, a):
-        inp, future = self.component_inputs(x, a)  # (K, B, τ_in, n_in), (B, (τ_out-1)·9)
+        inp, future = self.component_inputs(x, a)  # (K, B, τ_in, n_in), (B, (τ_out-1)·A)
         K, S = self.slot_idx.shape
-        z = torch.cat([self.lstm(inp), future.expand(K, -1, -1)], -1)  # (K, B, H + (τ_out-1)·9)
+        z = torch.cat([self.lstm(inp), future.expand(K, -1, -1)], -1)  # (K, B, H + (τ_out-1)·A)
         z = torch.relu(torch.baddbmm(self.b1, z, self.w1))
         y = torch.baddbmm(self.b2, z, self.w2).unflatten(-1, (self.tau_out, -1, 3))  # (K, B, τ_out, S, 3)
         if not self.displacement:
@@ -285,34 +242,72 @@ def paired_loss(wm_a, wm_b, x, a, ce_weight=1.0):
 # -- curiosity signal: γ-Progress (Eq. 4-6) -----------------------------------------------------------
 
 
-class GammaProgress:
-    """γ-Progress (Eq. 4-6). θ_old is the geometric mixture of all past θ_new (Eq. 4), kept by the EMA
-    update of Eq. 5 after every world-model update; the controller's cost is
-    c = L(θ_new) - L(θ_old) on the latest window (Eq. 6), so its reward is L(θ_old) - L(θ_new).
+class Signal:
+    """What Algorithm 1 asks of a curiosity signal (γ-Progress here; δ-Progress, RND, Disagreement,
+    Adversarial and Random in baselines.py). x (B, W, D) observation windows, W = τ_in + τ_out, and
+    a (B, W - 1) int64 actions, a[:, j] leading from x[:, j] to x[:, j + 1]; every reward is (B,).
 
-    Two variants that are not in the paper (DESIGN's remedies for the end of the attention bump):
-    gamma_fast > 0: compare θ_old with θ_fast, a second EMA of θ_new at rate gamma_fast (θ_new's noise
-    removed). group_rate > 0: per-group progress, reward = Σ_k f_k ρ_k, where f_k is the share of the
-    window's output frames that show group k and ρ_k an EMA (rate group_rate per window) of component
-    k's progress on the windows that show it, as in region-based learning progress (Oudeyer et al. 2007).
-    reward(x, a): x (B, W, D), a (B, W - 1) windows -> (B,) rewards. update(...): after each θ_new step.
+    reward(x, a)     the reward of freshly collected windows; may update running statistics.
+    score(x, a)      the reward of replayed windows under the signal's current state; no side effects.
+    before_update()  just before each world-model step θ_new <- θ_new - η_ω ∇L(θ_new, b_j).
+    update(x, a)     just after it, on the same batch b_j (γ-Progress: Eq. 5).
+    trains_controller  False: the controller is never trained and the gaze stays uniform (Random).
+    rescores_replay    True: with --q-reward current the DQN replays a window with score(x, a)
+                       instead of the reward stored when it was collected.
+    state_dict() / load_state_dict(state)  the signal's state, as plain data, for checkpoints.
     """
 
     trains_controller = True
+    rescores_replay = False
 
-    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, gamma_fast=0.0, group_rate=0.01, mixture=False,
-                 credit_frames="shown"):
-        self.theta_new, self.gamma, self.ce_weight, self.gamma_fast = world_model, gamma, ce_weight, gamma_fast
+    def reward(self, x, a):
+        return self.score(x, a)
+
+    def score(self, x, a):
+        raise NotImplementedError
+
+    def before_update(self):
+        pass
+
+    def update(self, x, a):
+        pass
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+
+class GammaProgress(Signal):
+    """γ-Progress (Eq. 4-6). θ_old follows θ_new by the EMA of Eq. 5 after every world-model update,
+    started at θ_old = θ_0 (mixture=True: Eq. 4's mixture of θ_1..θ_k, its weights normalised to sum 1;
+    see decay). The controller's cost is c = L(θ_new) - L(θ_old) on the latest window (Eq. 6), so its
+    reward is L(θ_old) - L(θ_new), summed over the components k.
+
+    world_model: θ_new, a ComponentWorldModel (any module with loss(x, a, ce_weight) -> (K, B),
+    targets(x) -> (positions, masks (K, B, τ_out, S)) and slot_valid (K, S) will do).
+    ce_weight: weight of the mask cross-entropy inside L. group_rate > 0 (not in the paper): per-group
+    progress, reward = Σ_k f_k ρ_k, where f_k is the share of the window's output frames that show group k
+    and ρ_k an EMA (rate group_rate per window) of component k's progress on the windows that show it, as
+    in region-based learning progress (Oudeyer et al. 2007).
+    """
+
+    def __init__(self, world_model, gamma=0.9995, ce_weight=1.0, group_rate=0.01, mixture=False):
+        self.theta_new, self.gamma, self.ce_weight = world_model, gamma, ce_weight
         self.theta_old = frozen_copy(world_model)  # θ_old starts at θ_new = θ_0
         self.mixture, self.k = mixture, 0  # k: world-model updates so far
-        self.theta_fast = frozen_copy(world_model) if gamma_fast else world_model
-        self.group_rate, self.credit_frames = group_rate, credit_frames
+        self.group_rate = group_rate
         self.rho = world_model.slot_valid.new_zeros(len(world_model.slot_valid))  # ρ_k (K,), on the model's device
+
+    @property
+    def rescores_replay(self):
+        return self.group_rate > 0  # ρ moves; a window's f_k does not
 
     @torch.no_grad()
     def progress(self, x, a):
         """-c of Eq. 6 per component, L(θ_old) - L(θ_new): (K, B)."""
-        old, new = paired_loss(self.theta_old, self.theta_fast, x, a, self.ce_weight)
+        old, new = paired_loss(self.theta_old, self.theta_new, x, a, self.ce_weight)
         return old - new
 
     @torch.no_grad()
@@ -325,62 +320,52 @@ class GammaProgress:
         n = shown.sum(1)  # (K,) windows that show group k
         mean = (progress * shown).sum(1) / n.clamp(min=1)
         self.rho += (1 - (1 - self.group_rate) ** n) * (mean - self.rho)  # n EMA steps towards the mean
-        return (f * self.rho[:, None]).sum(0)  # Σ_k f_k ρ_k, as credit(x)
+        return (f * self.rho[:, None]).sum(0)  # Σ_k f_k ρ_k
 
     @torch.no_grad()
-    def credit(self, x):
-        """Σ_k f_k ρ_k per window under the current ρ: (B,). f_k is fixed by the window, but ρ_k moves;
-        replaying old windows with the ρ of their time keeps crediting a group for progress it no longer
-        makes, and the controller locks on to it (README)."""
+    def score(self, x, a):
+        """The reward without updating ρ: Eq. 6, or Σ_k f_k ρ_k under the current ρ. f_k is fixed by the
+        window, but ρ_k moves; replaying old windows with the ρ of their time keeps crediting a group for
+        progress it no longer makes, and the controller locks on to it (README)."""
+        if not self.group_rate:
+            return self.progress(x, a).sum(0)
         return (self.frames_shown(x) * self.rho[:, None]).sum(0)
 
     def frames_shown(self, x):
-        """f_k: the share of the window's output frames that show group k, (K, B). credit_frames "gazed":
-        that look at quadrant k (group k's), whether or not its agents are in view (our variant: a hidden
-        agent's m = 0 is also what component k predicts, e.g. peekaboo behind its occluder)."""
-        if self.credit_frames == "shown":
-            return self.theta_new.targets(x)[1].amax(-1).mean(-1)
-        ego = x[:, self.theta_new.tau_in:, -2:]  # (B, τ_out, 2): cos, sin of the gaze
-        gaze = torch.rad2deg(torch.atan2(ego[..., 1], ego[..., 0]))
-        k = torch.round((gaze - 45.0) / 90.0).remainder(4)  # nearest quadrant bearing 45 + 90 k (envs.gazed_quadrant)
-        off = torch.remainder(gaze - (45.0 + 90.0 * k) + 180.0, 360.0) - 180.0
-        f = F.one_hot(k.long(), len(self.rho)).float() * (off.abs() <= envs.FOV_DEG / 2)[..., None]  # (B, τ_out, K)
-        return f.mean(1).T
+        """f_k: the share of the window's output frames that show group k's agents, (K, B)."""
+        return self.theta_new.targets(x)[1].amax(-1).mean(-1)
 
     @torch.no_grad()
-    def update(self, x, a, wm_loss):
+    def update(self, x, a):
         self.k += 1
-        ema(self.theta_old, self.theta_new, self.decay(self.gamma))  # Eq. 5 (Eq. 4 normalised by default)
-        if self.gamma_fast:
-            ema(self.theta_fast, self.theta_new, self.decay(self.gamma_fast))
+        ema(self.theta_old, self.theta_new, self.decay())  # Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new
 
-    def decay(self, gamma):
+    def decay(self):
         """Eq. 5's γ for update k. Started at θ_0, Eq. 5 keeps γ^k of the random init (8.7% after 4,876
         updates at γ = 0.9995, enough to dominate L(θ_old)). Eq. 4 sums θ_1..θ_k only; read as a mixture
         (weights summing to 1) it is Eq. 5 at the rate (1-γ) / (1-γ^k), Adam's bias correction: θ_old = θ_1
         after the first update, and the rate tends to 1-γ."""
         if not self.mixture:
-            return gamma
-        return 1 - ((1 - gamma) / (1 - gamma ** self.k) if gamma < 1 else 1 / self.k)
+            return self.gamma
+        return 1 - ((1 - self.gamma) / (1 - self.gamma ** self.k) if self.gamma < 1 else 1 / self.k)
 
     def state_dict(self):
-        fast = {"theta_fast": self.theta_fast.state_dict()} if self.gamma_fast else {}
-        return {"theta_old": self.theta_old.state_dict(), "rho": self.rho, "k": self.k, **fast}
+        return {"theta_old": self.theta_old.state_dict(), "rho": self.rho, "k": self.k}
 
     def load_state_dict(self, state):
         self.theta_old.load_state_dict(state["theta_old"])
         self.rho, self.k = state["rho"], state["k"]
-        if self.gamma_fast:
-            self.theta_fast.load_state_dict(state["theta_fast"])
 
 
 def frozen_copy(model):
+    """A copy of the module with its own weights, not trained by autograd (θ_old)."""
     copy = pickle.loads(pickle.dumps(model))
     return copy.requires_grad_(False)
 
 
 @torch.no_grad()
 def ema(slow, fast, gamma):
+    """Eq. 5 on every parameter: slow <- γ slow + (1-γ) fast."""
     for p_slow, p_fast in zip(slow.parameters(), fast.parameters()):
         p_slow.mul_(gamma).add_(p_fast, alpha=1 - gamma)
 
@@ -389,9 +374,10 @@ def ema(slow, fast, gamma):
 
 
 class QNetwork(nn.Module):
-    """π_φ's Q-values: a 2-layer MLP (512 units) on x_{t-2:t}, the last two observations (B, 2 D) -> (B, 9)."""
+    """π_φ's Q-values: a 2-layer MLP (Section 5: 512 units) on x_{t-2:t}, the last two observations.
+    s (B, 2 obs_dim) -> (B, n_actions)."""
 
-    def __init__(self, obs_dim, hidden=512, n_actions=N_ACTIONS):
+    def __init__(self, obs_dim, hidden, n_actions):
         super().__init__()
         self.net = nn.Sequential(nn.Linear(2 * obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
                                  nn.Linear(hidden, n_actions))
@@ -417,35 +403,6 @@ def dqn_update(q, q_target, opt, s, a, r, s_next, discount):
     loss.backward()
     opt.step()
     return loss.item()
-
-
-class RewardScale:
-    """Divides rewards by their running root mean square: an EMA of r² at rate `rate` per reward, started
-    at 0 and divided by 1 - (1 - rate)^n after n rewards (Adam's bias correction, Kingma & Ba 2015), so
-    early rewards are divided by the RMS of the rewards so far, neither by √rate of it nor by the first
-    reward alone. The paper is silent on reward scale; ours shrinks ~100x over a run as θ_old catches up
-    (early on L(θ_old) is large everywhere), which would leave the DQN with stale, early-scale Q-values.
-    rate 0: rewards as they are."""
-
-    def __init__(self, rate):
-        self.rate, self.sq, self.n = rate, 0.0, 0  # EMA of r², rewards seen
-
-    def rms(self):
-        return math.sqrt(self.sq / (1 - (1 - self.rate) ** self.n))  # bias-corrected
-
-    def divide(self, r):
-        """r divided by the current scale, without updating it."""
-        return r / (self.rms() + 1e-8) if self.rate and self.n else r
-
-    def normalize(self, r):  # r (N,) in collection order
-        if not self.rate:
-            return r
-        out = np.empty_like(r)
-        for i, ri in enumerate(r):
-            self.sq += self.rate * (float(ri) ** 2 - self.sq)
-            self.n += 1
-            out[i] = ri / (self.rms() + 1e-8)
-        return out
 
 
 class Replay:
@@ -487,7 +444,42 @@ class Replay:
         return s, self.act[j], self.rew[j[:, None] + np.arange(n)], s_next
 
 
+
+
+class RewardScale:
+    """Divides rewards by their running root mean square: an EMA of r² at rate `rate` per reward, started
+    at 0 and divided by 1 - (1 - rate)^n after n rewards (Adam's bias correction, Kingma & Ba 2015), so
+    early rewards are divided by the RMS of the rewards so far, neither by √rate of it nor by the first
+    reward alone. The paper is silent on reward scale; ours shrinks ~100x over a run as θ_old catches up
+    (early on L(θ_old) is large everywhere), which would leave the DQN with stale, early-scale Q-values.
+    rate 0: rewards as they are."""
+
+    def __init__(self, rate):
+        self.rate, self.sq, self.n = rate, 0.0, 0  # EMA of r², rewards seen
+
+    def rms(self):
+        return math.sqrt(self.sq / (1 - (1 - self.rate) ** self.n))  # bias-corrected
+
+    def divide(self, r):
+        """r divided by the current scale, without updating it."""
+        return r / (self.rms() + 1e-8) if self.rate and self.n else r
+
+    def normalize(self, r):  # r (N,) in collection order
+        if not self.rate:
+            return r
+        out = np.empty_like(r)
+        for i, ri in enumerate(r):
+            self.sq += self.rate * (float(ri) ** 2 - self.sq)
+            self.n += 1
+            out[i] = ri / (self.rms() + 1e-8)
+        return out
+
+
 # -- Algorithm 1 --------------------------------------------------------------------------------------
+
+
+def gamma_signal(world_model, cfg):
+    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.group_rate, cfg.theta_old == "mixture")
 
 
 def epsilon(cfg, t):
@@ -495,6 +487,206 @@ def epsilon(cfg, t):
         return max(cfg.eps_start - cfg.eps_per_step * t, cfg.eps_end)
     frac = min(t / max(cfg.eps_decay * cfg.steps, 1.0), 1.0)
     return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+
+
+def train(cfg, make_signal=gamma_signal, method="gamma"):
+    """AWML (Algorithm 1) with the curiosity signal `make_signal(world_model, cfg)` (a Signal); writes the
+    run folder and returns the final summary dict. baselines.py calls this with its own signals."""
+    run = setup(cfg, make_signal, method)  # Initialize θ_new, θ_old, φ, B (or resume them from checkpoint.pt)
+    wm, signal, q, buf, W = run.wm, run.signal, run.q, run.buf, cfg.tau_in + cfg.tau_out
+    bar = tqdm(range(buf.n, cfg.steps), disable=cfg.quiet, initial=buf.n, total=cfg.steps, desc=method,
+               unit="step", dynamic_ncols=True)
+    for t in bar:  # for k = 1, 2, ...
+        # Update policy: π_φ <- ε-greedy(Q_φ, ε); sample (x, a) ~ π_φ and place it in the buffer B
+        action = act(run, epsilon(cfg, t))
+        obs, _, _, _, info = run.env.step(action)
+        buf.add(obs, action, info["visible_quadrant"])
+        if buf.n >= max(cfg.prefill, W + cfg.q_nstep) and buf.n % cfg.update_every == 0:
+            # c = L(θ_new) - L(θ_old) for the windows collected since the last round. The models only
+            # change in update rounds, so computing them here in one batch equals computing them per step.
+            ends = np.arange(run.rewarded + 1, buf.n + 1)
+            x, a = map(run.tensor, buf.windows(ends))
+            buf.rew[ends - 1] = run.reward_scale.normalize(signal.reward(x, a).cpu().numpy())
+            run.rewarded = buf.n
+            for _ in range(cfg.updates):  # for j = 1..M
+                b = sample_batch(buf, cfg, run.rng)  # sample batch b_j ~ B (window ends)
+                x, a = map(run.tensor, buf.windows(b))
+                loss = wm.loss(x, a).sum(0).mean()  # L(θ_new, b_j), summed over the components k
+                run.wm_loss = check_finite(loss.item(), buf.n, run.ckpt_path)
+                signal.before_update()  # δ-Progress keeps θ_{k-1}
+                run.wm_opt.zero_grad(set_to_none=True)
+                loss.backward()
+                run.wm_opt.step()  # θ_new <- θ_new - η_ω ∇L(θ_new, b_j)
+                signal.update(x, a)  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new (Eq. 5)
+                if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
+                    s_j, a_j, r_j, s_next_j = map(run.tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n) stored
+                    if cfg.q_reward == "current" and signal.rescores_replay:
+                        r_j = replayed_rewards(run, b, cfg.q_nstep)  # credit under the current ρ (not in the paper)
+                    run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)
+                    run.n_q_updates += 1
+                    if run.n_q_updates % cfg.target_every == 0:
+                        run.q_target.load_state_dict(q.state_dict())
+        if buf.n % cfg.eval_every == 0 or buf.n == cfg.steps:
+            row = log_and_checkpoint(run, epsilon(cfg, t))  # L_μ(θ_new), attention; metrics.csv, checkpoint.pt
+            bar.set_postfix(val_animate=f"{row['val_' + cfg.animate]:.3f}", ratio=f"{row['animate_noise_ratio']:.2f}")
+    bar.close()
+    return finish(run)
+
+
+# Algorithm 1's set-up, acting, sampling, resume and logging: the helpers train calls.
+
+
+@dataclass
+class Run:
+    """What Algorithm 1 keeps between steps: the env, θ_new and its optimiser, the signal (holding θ_old),
+    Q_φ, its target and optimiser, the buffer B, and the bookkeeping a checkpoint restores."""
+    cfg: Config
+    method: str
+    out: str  # the run folder
+    device: torch.device
+    env: envs.PlayroomEnv
+    wm: ComponentWorldModel
+    wm_opt: torch.optim.Optimizer
+    signal: Signal
+    q: QNetwork
+    q_target: QNetwork
+    q_opt: torch.optim.Optimizer
+    buf: Replay
+    val: dict  # validation windows per behaviour (Section 6's μ)
+    reward_scale: RewardScale
+    rng: np.random.Generator
+    metrics: list = field(default_factory=list)  # one row per evaluation
+    n_q_updates: int = 0
+    rewarded: int = 0  # rewards are known for windows ending at obs <= rewarded
+    wm_loss: float = float("nan")
+    q_loss: float = float("nan")
+    clock: tuple = ()  # (step, wall time, CPU time) when this process started training
+
+    @property
+    def ckpt_path(self):
+        return os.path.join(self.out, "checkpoint.pt")
+
+    def tensor(self, x):
+        return torch.as_tensor(x, device=self.device)
+
+
+def world_model(env, cfg):
+    """θ_new for the Playroom env: one component per behaviour group I_k of env.groups."""
+    return ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, cfg.tau_in, cfg.tau_out, cfg.hidden,
+                               pos_scale=envs.ROOM_HALF, n_actions=int(env.action_space.n),
+                               displacement=not cfg.absolute_pos)
+
+
+def setup(cfg, make_signal, method):
+    """Initialize θ_new, θ_old (inside the signal), φ and the buffer B; with --resume, continue the run in
+    the run folder from its checkpoint. Writes config.json."""
+    torch.set_num_threads(cfg.threads)
+    device = pick_device(cfg.device)
+    out = run_dir(cfg)
+    os.makedirs(out, exist_ok=True)
+    env = envs.PlayroomEnv(cfg.world, cfg.animate, cfg.stochastic)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    wm = world_model(env, cfg).to(device)
+    wm_opt = adam(wm.parameters(), cfg.wm_lr)
+    signal = make_signal(wm, cfg)
+    n_actions = int(env.action_space.n)
+    q = QNetwork(envs.OBS_DIM, cfg.q_hidden, n_actions).to(device)
+    q_target = QNetwork(envs.OBS_DIM, cfg.q_hidden, n_actions).to(device)
+    q_target.load_state_dict(q.state_dict())
+    q_opt = adam(q.parameters(), cfg.q_lr)
+    buf = Replay(cfg.steps, envs.OBS_DIM, cfg.tau_in + cfg.tau_out)
+    run = Run(cfg, method, out, device, env, wm, wm_opt, signal, q, q_target, q_opt, buf,
+              validation_windows(env, cfg), RewardScale(cfg.reward_norm), rng, rewarded=buf.window - 1)
+    if cfg.resume and os.path.exists(run.ckpt_path):
+        resume(run, torch.load(run.ckpt_path, weights_only=False))
+    else:
+        obs, info = env.reset(seed=cfg.seed)
+        buf.obs[0], buf.seen[0] = obs, info["visible_quadrant"]
+    with open(os.path.join(out, "config.json"), "w") as f:
+        json.dump({**dataclasses.asdict(cfg), "method": method}, f, indent=1)
+    run.clock = (buf.n, time.perf_counter(), time.process_time())
+    return run
+
+
+@torch.no_grad()
+def act(run, eps):
+    """a_t ~ π_φ: ε-greedy on Q_φ(x_{t-2:t}); uniform for a signal that trains no controller."""
+    if not run.signal.trains_controller or run.rng.random() < eps:
+        return int(run.rng.integers(run.env.action_space.n))
+    s = np.concatenate([run.buf.obs[max(run.buf.n - 1, 0)], run.buf.obs[run.buf.n]])  # (2 D,)
+    return int(run.q(run.tensor(s)[None]).argmax())
+
+
+def sample_batch(buf, cfg, rng):
+    """b_j ~ B: cfg.batch window ends, uniform over the buffer (its last cfg.buffer steps if set), each with
+    the cfg.q_nstep steps after it in the buffer."""
+    lo = max(buf.window, buf.n - cfg.buffer + 1) if cfg.buffer else buf.window
+    return rng.integers(lo, buf.n + 2 - cfg.q_nstep, cfg.batch)
+
+
+def check_finite(loss, step, ckpt_path):
+    if not math.isfinite(loss):
+        raise FloatingPointError(f"world-model loss is {loss} at step {step}; last checkpoint kept in {ckpt_path}")
+    return loss
+
+
+def replayed_rewards(run, ends, n):
+    """r (B, n): the signal's score of the n windows after each replayed transition (ends (B,) window ends),
+    divided by the current reward scale: the DQN's rewards under --q-reward current."""
+    scores = [run.signal.score(*map(run.tensor, run.buf.windows(ends + i))) for i in range(n)]
+    return run.reward_scale.divide(torch.stack(scores, 1))
+
+
+def checkpoint(run):
+    """Everything a resumed run needs, as plain data (state dicts, arrays), plus the env object."""
+    return dict(wm=run.wm.state_dict(), wm_opt=run.wm_opt.state_dict(), signal=run.signal.state_dict(),
+                q=run.q.state_dict(), q_target=run.q_target.state_dict(), q_opt=run.q_opt.state_dict(),
+                buffer=vars(run.buf), env=run.env, metrics=run.metrics, n_q_updates=run.n_q_updates,
+                rewarded=run.rewarded, reward_scale=vars(run.reward_scale), rng=run.rng.bit_generator.state,
+                torch_rng=torch.get_rng_state())
+
+
+def resume(run, ck):
+    run.wm.load_state_dict(ck["wm"]), run.wm_opt.load_state_dict(ck["wm_opt"])
+    run.signal.load_state_dict(ck["signal"])
+    run.q.load_state_dict(ck["q"]), run.q_target.load_state_dict(ck["q_target"]), run.q_opt.load_state_dict(ck["q_opt"])
+    run.env, run.metrics, run.n_q_updates, run.rewarded = ck["env"], ck["metrics"], ck["n_q_updates"], ck["rewarded"]
+    vars(run.buf).update(ck["buffer"]), vars(run.reward_scale).update(ck["reward_scale"])
+    run.buf.grow(run.cfg.steps)  # a resumed run may be extended
+    run.rng.bit_generator.state = ck["rng"]
+    torch.set_rng_state(ck["torch_rng"])
+
+
+def save_checkpoint(path, state):
+    tmp = path + ".tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # atomic: a killed run never leaves half a checkpoint
+
+
+def log_and_checkpoint(run, eps):
+    """One evaluation row (appended to metrics.csv) and a checkpoint; returns the row."""
+    buf, (t0, wall, cpu) = run.buf, run.clock
+    row = evaluate(run.cfg, run.env, run.wm, run.val, buf, run.metrics)
+    row.update(step=buf.n, epsilon=eps, wm_loss=run.wm_loss, q_loss=run.q_loss,
+               steps_per_s=(buf.n - t0) / (time.perf_counter() - wall),
+               steps_per_cpu_s=(buf.n - t0) / (time.process_time() - cpu))  # robust to other jobs
+    run.metrics.append(row)
+    write_metrics(run.out, run.metrics)
+    save_checkpoint(run.ckpt_path, checkpoint(run))
+    return row
+
+
+def finish(run):
+    """The summary (summary.json), figures, the attention log (seen.npy) and, with --gif, the policy GIF."""
+    summary = summarize(run.cfg, run.metrics, run.buf, run.env)
+    plot_run(run.out, run.cfg, run.metrics, run.buf, run.env)
+    with open(os.path.join(run.out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    np.save(os.path.join(run.out, "seen.npy"), run.buf.seen[1:run.buf.n + 1])
+    if run.cfg.gif:
+        save_policy_gif(os.path.join(run.out, "policy.gif"), run.cfg, run.q, run.device)
+    return summary
 
 
 def run_dir(cfg):
@@ -511,128 +703,6 @@ def pick_device(name):
 def adam(params, lr):
     """Adam with the fused kernel: one update per step costs ~10% less than the per-tensor loop here."""
     return torch.optim.Adam(params, lr=lr, fused=True)
-
-
-def gamma_signal(world_model, cfg):
-    return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.gamma_fast, cfg.group_rate,
-                         cfg.theta_old == "mixture", cfg.credit_frames)
-
-
-def train(cfg, make_signal=gamma_signal, method="gamma"):
-    """AWML (Algorithm 1) with the curiosity signal `make_signal(world_model, cfg)`; writes the run folder
-    and returns the final summary dict. baselines.py calls this with its own signals."""
-    torch.set_num_threads(cfg.threads)
-    device = pick_device(cfg.device)
-    out = run_dir(cfg)
-    os.makedirs(out, exist_ok=True)
-    ckpt_path = os.path.join(out, "checkpoint.pt")
-    env = envs.PlayroomEnv(cfg.world, cfg.animate, cfg.stochastic)
-    W = cfg.tau_in + cfg.tau_out
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    wm = ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, cfg.tau_in, cfg.tau_out, cfg.hidden,
-                             displacement=not cfg.absolute_pos).to(device)
-    wm_opt = adam(wm.parameters(), cfg.wm_lr)
-    signal = make_signal(wm, cfg)
-    q, q_target = QNetwork(envs.OBS_DIM, cfg.q_hidden).to(device), QNetwork(envs.OBS_DIM, cfg.q_hidden).to(device)
-    q_target.load_state_dict(q.state_dict())
-    q_opt = adam(q.parameters(), cfg.q_lr)
-    buf = Replay(cfg.steps, envs.OBS_DIM, W)
-    val = validation_windows(env, cfg)
-    reward_scale = RewardScale(cfg.reward_norm)
-    metrics, n_q_updates, rewarded = [], 0, W - 1  # rewards are known for windows ending at obs <= rewarded
-    wm_loss = q_loss = float("nan")
-
-    if cfg.resume and os.path.exists(ckpt_path):
-        ck = torch.load(ckpt_path, weights_only=False)
-        wm.load_state_dict(ck["wm"]), wm_opt.load_state_dict(ck["wm_opt"]), signal.load_state_dict(ck["signal"])
-        q.load_state_dict(ck["q"]), q_target.load_state_dict(ck["q_target"]), q_opt.load_state_dict(ck["q_opt"])
-        env, metrics, n_q_updates, rewarded = ck["env"], ck["metrics"], ck["n_q_updates"], ck["rewarded"]
-        vars(buf).update(ck["buffer"]), vars(reward_scale).update(ck["reward_scale"])
-        buf.grow(cfg.steps)
-        rng.bit_generator.state, _ = ck["rng"], torch.set_rng_state(ck["torch_rng"])
-    else:
-        obs, info = env.reset(seed=cfg.seed)
-        buf.obs[0], buf.seen[0] = obs, info["visible_quadrant"]
-    with open(os.path.join(out, "config.json"), "w") as f:
-        json.dump({**dataclasses.asdict(cfg), "method": method}, f, indent=1)
-
-    def tensor(x):
-        return torch.as_tensor(x, device=device)
-
-    t_start, wall, cpu = buf.n, time.perf_counter(), time.process_time()
-    bar = tqdm(range(buf.n, cfg.steps), disable=cfg.quiet, initial=buf.n, total=cfg.steps, desc=method,
-               unit="step", dynamic_ncols=True)
-    for t in bar:
-        # Update policy: ε-greedy(Q_φ, ε); sample (x, a) ~ π_φ and place it in the buffer B
-        s = np.concatenate([buf.obs[max(buf.n - 1, 0)], buf.obs[buf.n]])
-        if not signal.trains_controller or rng.random() < epsilon(cfg, t):
-            action = int(rng.integers(N_ACTIONS))
-        else:
-            with torch.no_grad():
-                action = int(q(tensor(s)[None]).argmax())
-        obs, _, _, _, info = env.step(action)
-        buf.add(obs, action, info["visible_quadrant"])
-        if buf.n >= max(cfg.prefill, W + cfg.q_nstep) and buf.n % cfg.update_every == 0:
-            # c = L(θ_new) - L(θ_old) for the windows collected since the last round. The models only
-            # change in update rounds, so computing them here in one batch equals computing them per step.
-            ends = np.arange(rewarded + 1, buf.n + 1)
-            x, a = buf.windows(ends)
-            buf.rew[ends - 1] = reward_scale.normalize(signal.reward(tensor(x), tensor(a)).cpu().numpy())
-            rewarded = buf.n
-            lo = max(W, buf.n - cfg.buffer + 1) if cfg.buffer else W
-            for _ in range(cfg.updates):  # for j = 1..M
-                b = rng.integers(lo, buf.n + 2 - cfg.q_nstep, cfg.batch)  # sample batch b_j ~ B (window ends)
-                x, a = map(tensor, buf.windows(b))
-                per_sample = wm.loss(x, a)  # (K, B)
-                loss = per_sample.sum(0).mean()
-                wm_loss = loss.item()
-                if not math.isfinite(wm_loss):
-                    raise FloatingPointError(f"world-model loss is {wm_loss} at step {buf.n}; "
-                                             f"last checkpoint kept in {ckpt_path}")
-                if hasattr(signal, "before_update"):  # δ-Progress snapshots θ_{k-1}
-                    signal.before_update()
-                wm_opt.zero_grad(set_to_none=True)
-                loss.backward()
-                wm_opt.step()  # θ_new <- θ_new - η_ω ∇L(θ_new, b_j)
-                signal.update(x, a, per_sample.detach())  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new
-                if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
-                    s_j, a_j, r_j, s_next_j = map(tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n): x's rewards on
-                    if cfg.q_reward == "current" and getattr(signal, "group_rate", 0):
-                        r_j = reward_scale.divide(torch.stack([signal.credit(tensor(buf.windows(b + i)[0]))
-                                                               for i in range(cfg.q_nstep)], 1))
-                    q_loss = dqn_update(q, q_target, q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)
-                    n_q_updates += 1
-                    if n_q_updates % cfg.target_every == 0:
-                        q_target.load_state_dict(q.state_dict())
-        if buf.n % cfg.eval_every == 0 or buf.n == cfg.steps:
-            row = evaluate(cfg, env, wm, val, buf, metrics)
-            row.update(step=buf.n, epsilon=epsilon(cfg, t), wm_loss=wm_loss, q_loss=q_loss,
-                       steps_per_s=(buf.n - t_start) / (time.perf_counter() - wall),
-                       steps_per_cpu_s=(buf.n - t_start) / (time.process_time() - cpu))  # robust to other jobs
-            metrics.append(row)
-            write_metrics(out, metrics)
-            save_checkpoint(ckpt_path, dict(
-                wm=wm.state_dict(), wm_opt=wm_opt.state_dict(), signal=signal.state_dict(), q=q.state_dict(),
-                q_target=q_target.state_dict(), q_opt=q_opt.state_dict(), buffer=vars(buf), env=env, metrics=metrics,
-                n_q_updates=n_q_updates, rewarded=rewarded, reward_scale=vars(reward_scale), rng=rng.bit_generator.state,
-                torch_rng=torch.get_rng_state()))
-            bar.set_postfix(val_animate=f"{row['val_' + cfg.animate]:.3f}", ratio=f"{row['animate_noise_ratio']:.2f}")
-    bar.close()
-    summary = summarize(cfg, metrics, buf, env)
-    plot_run(out, cfg, metrics, buf, env)
-    with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1)
-    np.save(os.path.join(out, "seen.npy"), buf.seen[1:buf.n + 1])
-    if cfg.gif:
-        save_policy_gif(os.path.join(out, "policy.gif"), cfg, q, device)
-    return summary
-
-
-def save_checkpoint(path, state):
-    tmp = path + ".tmp"
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # atomic: a killed run never leaves half a checkpoint
 
 
 # -- evaluation and plots -------------------------------------------------------------------------------
@@ -755,7 +825,54 @@ def save_policy_gif(path, cfg, q, device, steps=150):
     envs.save_gif(frames, path)
 
 
-# -- main -------------------------------------------------------------------------------------------
+# -- command line and main ----------------------------------------------------------------------------
+
+
+def preset_values(preset, presets=PRESETS):
+    """The field values of a comma-separated list of presets, later ones winning ('' -> {})."""
+    names = [n for n in preset.split(",") if n]
+    unknown = [n for n in names if n not in presets]
+    if unknown:
+        raise ValueError(f"unknown preset {unknown[0]!r}; allowed: {', '.join(presets)} (comma-separated)")
+    return {k: v for n in names for k, v in presets[n].items()}
+
+
+def check(cfg):
+    """Impossible configs, as one message (None if fine)."""
+    problems = [f"--{k.replace('_', '-')} must be >= {lo}" for k, lo in
+                (("steps", 1), ("tau_in", 1), ("tau_out", 1), ("hidden", 1), ("batch", 1), ("update_every", 1),
+                 ("updates", 1), ("q_hidden", 1), ("q_nstep", 1), ("target_every", 1), ("eval_every", 1),
+                 ("val_episodes", 1), ("threads", 1), ("buffer", 0), ("prefill", 0)) if getattr(cfg, k) < lo]
+    problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "group_rate", "eps_start", "eps_end",
+                                                                        "eps_decay", "q_discount", "eps_per_step")
+                 if not 0.0 <= getattr(cfg, k) <= 1.0]
+    if cfg.val_len < cfg.tau_in + cfg.tau_out:
+        problems.append("--val-len must be >= tau_in + tau_out")
+    if cfg.buffer and cfg.buffer < cfg.batch + cfg.tau_in + cfg.tau_out:
+        problems.append("--buffer must hold at least batch + tau_in + tau_out steps")
+    return "; ".join(problems) or None
+
+
+def parse_config(argv=None, config_cls=Config, presets=PRESETS, description=__doc__):
+    """argparse generated from the dataclass; a preset fills what the command line leaves unset."""
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(config_cls):
+        flag, meta = "--" + f.name.replace("_", "-"), dict(f.metadata)
+        meta["help"] += f" (default: {f.default!r})"
+        if f.type in (bool, "bool"):
+            p.add_argument(flag, action="store_true", default=argparse.SUPPRESS, **meta)
+        else:
+            p.add_argument(flag, type=type(f.default), default=argparse.SUPPRESS, **meta)
+    given = vars(p.parse_args(argv))
+    try:
+        cfg = dataclasses.replace(config_cls(), **preset_values(given.get("preset", ""), presets))
+    except ValueError as e:
+        p.error(str(e))
+    cfg = dataclasses.replace(cfg, **given)
+    problem = check(cfg)
+    if problem:
+        p.error(problem)
+    return cfg
 
 
 def print_summary(summary, out):

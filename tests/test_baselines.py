@@ -20,7 +20,7 @@ import gamma_progress as gp
 def model(seed=0, hidden=16):
     torch.manual_seed(seed)
     env = envs.PlayroomEnv()
-    return gp.ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, 4, 2, hidden)
+    return gp.world_model(env, dataclasses.replace(gp.Config(), hidden=hidden))
 
 
 def batch(n=8, seed=0):
@@ -38,7 +38,7 @@ def seen_batch(n=8, seed=0):
 
 def test_adversarial_reward_is_the_masked_l2_position_loss():
     # one component, agents 0 and 1, τ_in = τ_out = 1, positions scaled by 2; agent 1 is out of view
-    wm = gp.ComponentWorldModel([[0, 1]], n_slots=2, obs_dim=6, tau_in=1, tau_out=1, pos_scale=2.0)
+    wm = gp.ComponentWorldModel([[0, 1]], n_slots=2, obs_dim=6, tau_in=1, tau_out=1, pos_scale=2.0, n_actions=9)
     x = torch.tensor([[[0.0] * 6, [1.0, 2.0, 3.0, 4.0, 1.0, 0.0]]])  # (B=1, W=2, D): c_0, c_1, m
     pos = torch.tensor([0.5, 1.0, 9.0, 9.0]).view(1, 1, 1, 2, 2)  # (K, B, τ_out, S, 2) predicted
     logit = torch.tensor([-3.0, 3.0]).view(1, 1, 1, 2)  # wrong masks: L's cross-entropy would add ~6
@@ -86,7 +86,7 @@ def test_rnd_reward_falls_for_a_state_seen_many_times():
     with torch.no_grad():
         e0 = rnd.error(familiar[:1, -1]).item()
     for _ in range(200):
-        rnd.update(familiar, a, None)
+        rnd.update(familiar, a)
     with torch.no_grad():
         e1, novel = rnd.error(familiar[:1, -1]).item(), rnd.error(x[1:, -1]).mean().item()
     assert e1 < 0.2 * e0 and novel > 3 * e1
@@ -121,7 +121,7 @@ def test_delta_progress_uses_the_model_delta_updates_ago():
             sig.before_update()
             loss = wm.loss(x, a).sum(0).mean()
             opt.zero_grad(), loss.backward(), opt.step()
-            sig.update(x, a, None)
+            sig.update(x, a)
             assert len(sig.snapshots) == min(k + 1, delta)  # never more than δ snapshots
             want = history[max(k + 1 - delta, 0)]  # θ_{k+1-δ}
             for n, v in sig.theta_old.state_dict().items():
@@ -156,7 +156,7 @@ def test_every_signal_lives_on_the_runs_device(method):
     if method == "delta":
         sig.before_update()  # a snapshot of θ_{k-1}
     held = list(held_tensors(vars(sig)))
-    assert held and all(t.device.type == "meta" for t in held)
+    assert (held or method == "random") and all(t.device.type == "meta" for t in held)  # Random holds none
 
 
 def small(tmp_path, **kw):
@@ -315,13 +315,19 @@ def test_set_reaches_every_runs_config_and_a_stale_run_is_not_reused(tmp_path, c
     bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "quiet=false"])
     assert "1 runs done, 0 to go" in capsys.readouterr().out  # the same config: reused
     path = tmp_path / "random" / "mixture_chasing_s0" / "config.json"
-    older = {k: v for k, v in json.load(open(path)).items() if k != "credit_frames"}  # a run from before a field
-    path.write_text(json.dumps(older))
+    stored = json.load(open(path))
+    older = {k: v for k, v in stored.items() if k != "q_nstep"}  # a run from before a field
+    path.write_text(json.dumps({**older, "gamma_fast": 0.0, "credit_frames": "shown"}))  # and after fields since removed
     bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
     assert "1 runs done, 0 to go" in capsys.readouterr().out  # the missing field reads as its default
     with pytest.raises(SystemExit):  # ... so it differs from any other value
-        bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "credit_frames=gazed"])
-    assert "(credit_frames)" in capsys.readouterr().err
+        bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "q_nstep=2"])
+    assert "(q_nstep)" in capsys.readouterr().err
+    path.write_text(json.dumps({**stored, "gamma_fast": 0.5}))  # a removed field away from what the code now does
+    with pytest.raises(SystemExit):
+        bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
+    assert "(gamma_fast)" in capsys.readouterr().err
+    path.write_text(json.dumps(stored))
     shutil.copytree(tmp_path / "random", tmp_path / "moved" / "random")  # a sweep folder moved elsewhere
     bl.compare_main(argv[:-1] + [str(tmp_path / "moved"), "--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
     assert "1 runs done, 0 to go" in capsys.readouterr().out  # is still the same runs

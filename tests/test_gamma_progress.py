@@ -19,7 +19,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def tiny_model(env, hidden=32, seed=0):
     torch.manual_seed(seed)
-    return gp.ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, 4, 2, hidden)
+    return gp.ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, 4, 2, hidden, pos_scale=envs.ROOM_HALF,
+                                  n_actions=len(envs.GAZE_STEPS_DEG))
 
 
 def test_ema_update_is_eq5():
@@ -30,7 +31,7 @@ def test_ema_update_is_eq5():
         for p in wm.parameters():
             p.add_(torch.randn_like(p))  # θ_new moves away from θ_old
     old = [p.clone() for p in sig.theta_old.parameters()]
-    sig.update(None, None, None)
+    sig.update(None, None)
     for p_old, p_before, p_new in zip(sig.theta_old.parameters(), old, wm.parameters()):
         assert torch.allclose(p_old, 0.9 * p_before + 0.1 * p_new, atol=1e-6)
 
@@ -46,7 +47,7 @@ def test_mixture_is_eq4_normalised_and_forgets_the_init():
             for p in wm.parameters():
                 p.add_(torch.randn_like(p))
         thetas.append([p.clone() for p in wm.parameters()])
-        sig.update(None, None, None)
+        sig.update(None, None)
         if k == 0:  # after the first update θ_old = θ_1: nothing of θ_0 is left
             for p_old, p_1 in zip(sig.theta_old.parameters(), thetas[0]):
                 assert torch.allclose(p_old, p_1, atol=1e-6)
@@ -55,7 +56,7 @@ def test_mixture_is_eq4_normalised_and_forgets_the_init():
         want = sum(w[i] * thetas[i][j] for i in range(3))
         assert torch.allclose(p_old, want, atol=1e-5)
         assert not torch.allclose(p_old, theta_0[j] * g ** 3 + (1 - g ** 3) * want, atol=1e-3)  # the ema mode
-    assert sig.decay(0.9) == pytest.approx(1 - 0.1 / (1 - 0.9 ** 3))
+    assert sig.decay() == pytest.approx(1 - 0.1 / (1 - 0.9 ** 3))
 
 
 def test_paired_loss_equals_two_separate_passes():
@@ -69,23 +70,6 @@ def test_paired_loss_equals_two_separate_passes():
         assert torch.allclose(la, wm_a.loss(x, a, 0.5), atol=1e-5)
         assert torch.allclose(lb, wm_b.loss(x, a, 0.5), atol=1e-5)
         assert not torch.allclose(la, lb)
-
-
-def test_fast_ema_reward_compares_old_with_fast():
-    env = envs.PlayroomEnv()
-    wm = tiny_model(env)
-    sig = gp.GammaProgress(wm, gamma=0.9, gamma_fast=0.5, group_rate=0.0, mixture=False)
-    with torch.no_grad():
-        for p in wm.parameters():
-            p.add_(torch.randn_like(p))
-    fast = [p.clone() for p in sig.theta_fast.parameters()]
-    sig.update(None, None, None)
-    for p_fast, p_before, p_new in zip(sig.theta_fast.parameters(), fast, wm.parameters()):
-        assert torch.allclose(p_fast, 0.5 * p_before + 0.5 * p_new, atol=1e-6)
-    x, a = torch.rand(5, 6, envs.OBS_DIM), torch.randint(0, 9, (5, 5))
-    want = (sig.theta_old.loss(x, a) - sig.theta_fast.loss(x, a)).sum(0)
-    assert torch.allclose(sig.reward(x, a), want)
-    assert not torch.allclose(sig.reward(x, a), (sig.theta_old.loss(x, a) - wm.loss(x, a)).sum(0))
 
 
 def test_group_progress_is_an_ema_of_each_groups_progress_where_it_is_shown():
@@ -110,21 +94,7 @@ def test_group_progress_is_an_ema_of_each_groups_progress_where_it_is_shown():
     assert torch.allclose(r, torch.tensor([1.5, 0.5 * 1.5 + 0.5 * 1.0, 2.0]))
     # replayed later, the same windows are credited with the ρ of that time (--q-reward current)
     sig.rho = torch.tensor([0.0, 4.0, 1.0, 1.0])
-    assert torch.allclose(sig.credit(None), torch.tensor([0.0, 0.5 * 0.0 + 0.5 * 4.0, 1.0]))
-
-
-def test_gazed_credit_frames_count_the_quadrant_looked_at_even_when_its_agent_hides():
-    """--credit-frames gazed: f_k is the share of output frames whose gaze rests on quadrant k, a hidden
-    peekaboo (all masks 0) included; "shown" gives such a window no credit at all."""
-    env = envs.PlayroomEnv("mixture", "peekaboo")
-    shown, gazed = (gp.GammaProgress(tiny_model(env), credit_frames=c) for c in ("shown", "gazed"))
-    x = torch.zeros(2, 6, envs.OBS_DIM)  # (B, τ_in + τ_out, D), every agent out of view
-    deg = torch.tensor([[315.0, 315.0], [315.0, 0.0]])  # output frames: on quadrant 3; then between 3 and 0
-    x[:, 4:, -2], x[:, 4:, -1] = torch.cos(torch.deg2rad(deg)), torch.sin(torch.deg2rad(deg))
-    assert torch.equal(shown.frames_shown(x), torch.zeros(4, 2))
-    assert torch.allclose(gazed.frames_shown(x), torch.tensor([[0, 0], [0, 0], [0, 0], [1.0, 0.5]]))
-    x[:, 4:, -2:] = torch.tensor([math.cos(math.radians(40.0)), math.sin(math.radians(40.0))])  # inside q0's view
-    assert torch.allclose(gazed.frames_shown(x)[0], torch.ones(2))
+    assert torch.allclose(sig.score(None, None), torch.tensor([0.0, 0.5 * 0.0 + 0.5 * 4.0, 1.0]))
 
 
 def test_reward_scale_divide_uses_the_running_scale_without_updating_it():
@@ -218,7 +188,7 @@ def test_reward_positive_on_a_window_being_learned(mixture):
     for _ in range(50):
         loss = wm.loss(x, a).sum(0).mean()
         opt.zero_grad(), loss.backward(), opt.step()
-        sig.update(x, a, None)  # θ_old lags: ~97.5% θ_0 (ema), or θ_1..θ_50 weighed almost equally (mixture)
+        sig.update(x, a)  # θ_old lags: ~97.5% θ_0 (ema), or θ_1..θ_50 weighed almost equally (mixture)
     r = sig.reward(x, a)
     assert r.shape == (len(x),) and r.mean() > 0 and (r > 0).float().mean() > 0.9
 
@@ -282,24 +252,24 @@ def test_replay_n_step_transitions_take_n_rewards_and_the_state_n_steps_on():
 @pytest.mark.parametrize("q_reward", ["current", "stored"])
 def test_dqn_replays_rewards_under_the_current_rho_or_as_stored(tmp_path, monkeypatch, q_reward):
     seen = []
-    real_credit, real_update = gp.GammaProgress.credit, gp.dqn_update
+    real_score, real_update = gp.GammaProgress.score, gp.dqn_update
 
-    def credit(self, x):
-        out = real_credit(self, x)
-        seen.append(("credit", out.clone()))
+    def score(self, x, a):
+        out = real_score(self, x, a)
+        seen.append(("score", out.clone()))
         return out
 
     def update(q, q_target, opt, s, a, r, s_next, discount):
         seen.append(("dqn", r.clone()))
         return real_update(q, q_target, opt, s, a, r, s_next, discount)
 
-    monkeypatch.setattr(gp.GammaProgress, "credit", credit)
+    monkeypatch.setattr(gp.GammaProgress, "score", score)
     monkeypatch.setattr(gp, "dqn_update", update)
     gp.train(small_cfg(tmp_path, steps=300, q_reward=q_reward, reward_norm=0.0))
     dqn = [i for i, (kind, _) in enumerate(seen) if kind == "dqn"]
     assert len(dqn) > 10
-    for i in dqn:  # in "current" mode the DQN's reward is the credit computed just before it, on b_j
-        replayed = seen[i - 1][0] == "credit" and torch.equal(seen[i - 1][1], seen[i][1][:, 0])
+    for i in dqn:  # in "current" mode the DQN's reward is the score computed just before it, on b_j
+        replayed = seen[i - 1][0] == "score" and torch.equal(seen[i - 1][1], seen[i][1][:, 0])
         assert replayed == (q_reward == "current")
 
 
@@ -332,8 +302,8 @@ class KilledAt(gp.GammaProgress):
         super().__init__(wm, gamma)
         self.n, self.calls = n, 0
 
-    def update(self, x, a, wm_loss):
-        super().update(x, a, wm_loss)
+    def update(self, x, a):
+        super().update(x, a)
         self.calls += 1
         if self.calls == self.n:
             raise KeyboardInterrupt
@@ -352,8 +322,8 @@ def test_resume_after_a_kill_matches_an_uninterrupted_run(tmp_path):
 
 def test_nan_loss_stops_with_step_and_keeps_checkpoint(tmp_path):
     class Poison(gp.GammaProgress):
-        def update(self, x, a, wm_loss):
-            super().update(x, a, wm_loss)
+        def update(self, x, a):
+            super().update(x, a)
             self.calls = getattr(self, "calls", 0) + 1
             if self.calls == 150:  # after the checkpoint at step 400 (updates every 2nd step from 200)
                 with torch.no_grad():
@@ -457,7 +427,7 @@ def test_printed_world_model_predicts_absolute_positions():
     torch.manual_seed(0)
     disp = tiny_model(env)
     torch.manual_seed(0)
-    absolute = gp.ComponentWorldModel(*disp.init_args[:-1], displacement=False)  # the same weights
+    absolute = gp.ComponentWorldModel(**{**disp.init_args, "displacement": False})  # the same weights
     x, a = torch.rand(3, 6, envs.OBS_DIM), torch.randint(0, 9, (3, 5))
     (p_d, l_d), (p_a, l_a) = disp(x, a), absolute(x, a)
     last = x[:, 3, :2 * envs.N_SLOTS].unflatten(-1, (envs.N_SLOTS, 2))[:, disp.slot_idx].permute(1, 0, 2, 3)
