@@ -422,7 +422,8 @@ class Replay:
         extra = steps - len(self.act)
         if extra > 0:
             self.obs = np.concatenate([self.obs, np.zeros((extra, self.obs.shape[1]), np.float32)])
-            self.act, self.rew = np.concatenate([self.act, np.zeros(extra, np.int64)]), np.concatenate([self.rew, np.zeros(extra, np.float32)])
+            self.act = np.concatenate([self.act, np.zeros(extra, np.int64)])
+            self.rew = np.concatenate([self.rew, np.zeros(extra, np.float32)])
             self.seen = np.concatenate([self.seen, np.full(extra, -1, np.int8)])
 
     def add(self, obs, action, seen):
@@ -442,8 +443,6 @@ class Replay:
         s = np.concatenate([self.obs[j - 1], self.obs[j]], 1)
         s_next = np.concatenate([self.obs[j + n - 1], self.obs[j + n]], 1)
         return s, self.act[j], self.rew[j[:, None] + np.arange(n)], s_next
-
-
 
 
 class RewardScale:
@@ -492,13 +491,13 @@ def epsilon(cfg, t):
 def train(cfg, make_signal=gamma_signal, method="gamma"):
     """AWML (Algorithm 1) with the curiosity signal `make_signal(world_model, cfg)` (a Signal); writes the
     run folder and returns the final summary dict. baselines.py calls this with its own signals."""
-    run = setup(cfg, make_signal, method)  # Initialize θ_new, θ_old, φ, B (or resume them from checkpoint.pt)
+    run = Run(cfg, make_signal, method)  # Initialize θ_new, θ_old, φ, B (or resume them from checkpoint.pt)
     wm, signal, q, buf, W = run.wm, run.signal, run.q, run.buf, cfg.tau_in + cfg.tau_out
     bar = tqdm(range(buf.n, cfg.steps), disable=cfg.quiet, initial=buf.n, total=cfg.steps, desc=method,
                unit="step", dynamic_ncols=True)
     for t in bar:  # for k = 1, 2, ...
         # Update policy: π_φ <- ε-greedy(Q_φ, ε); sample (x, a) ~ π_φ and place it in the buffer B
-        action = act(run, epsilon(cfg, t))
+        action = run.act(epsilon(cfg, t))
         obs, _, _, _, info = run.env.step(action)
         buf.add(obs, action, info["visible_quadrant"])
         if buf.n >= max(cfg.prefill, W + cfg.q_nstep) and buf.n % cfg.update_every == 0:
@@ -509,10 +508,10 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
             buf.rew[ends - 1] = run.reward_scale.normalize(signal.reward(x, a).cpu().numpy())
             run.rewarded = buf.n
             for _ in range(cfg.updates):  # for j = 1..M
-                b = sample_batch(buf, cfg, run.rng)  # sample batch b_j ~ B (window ends)
+                b = run.sample_batch()  # sample batch b_j ~ B (window ends)
                 x, a = map(run.tensor, buf.windows(b))
                 loss = wm.loss(x, a).sum(0).mean()  # L(θ_new, b_j), summed over the components k
-                run.wm_loss = check_finite(loss.item(), buf.n, run.ckpt_path)
+                run.wm_loss = run.check_finite(loss.item())  # a NaN stops the run, its checkpoint kept
                 signal.before_update()  # δ-Progress keeps θ_{k-1}
                 run.wm_opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -521,53 +520,126 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
                     s_j, a_j, r_j, s_next_j = map(run.tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n) stored
                     if cfg.q_reward == "current" and signal.rescores_replay:
-                        r_j = replayed_rewards(run, b, cfg.q_nstep)  # credit under the current ρ (not in the paper)
+                        r_j = run.replayed_rewards(b)  # credited under the current ρ (not in the paper)
                     run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)
                     run.n_q_updates += 1
                     if run.n_q_updates % cfg.target_every == 0:
                         run.q_target.load_state_dict(q.state_dict())
         if buf.n % cfg.eval_every == 0 or buf.n == cfg.steps:
-            row = log_and_checkpoint(run, epsilon(cfg, t))  # L_μ(θ_new), attention; metrics.csv, checkpoint.pt
+            row = run.log_and_checkpoint(epsilon(cfg, t))  # L_μ(θ_new), attention; metrics.csv, checkpoint.pt
             bar.set_postfix(val_animate=f"{row['val_' + cfg.animate]:.3f}", ratio=f"{row['animate_noise_ratio']:.2f}")
     bar.close()
-    return finish(run)
+    return run.finish()
 
 
-# Algorithm 1's set-up, acting, sampling, resume and logging: the helpers train calls.
+# Algorithm 1's set-up, acting, resume and logging, which train calls.
 
 
-@dataclass
 class Run:
     """What Algorithm 1 keeps between steps: the env, θ_new and its optimiser, the signal (holding θ_old),
-    Q_φ, its target and optimiser, the buffer B, and the bookkeeping a checkpoint restores."""
-    cfg: Config
-    method: str
-    out: str  # the run folder
-    device: torch.device
-    env: envs.PlayroomEnv
-    wm: ComponentWorldModel
-    wm_opt: torch.optim.Optimizer
-    signal: Signal
-    q: QNetwork
-    q_target: QNetwork
-    q_opt: torch.optim.Optimizer
-    buf: Replay
-    val: dict  # validation windows per behaviour (Section 6's μ)
-    reward_scale: RewardScale
-    rng: np.random.Generator
-    metrics: list = field(default_factory=list)  # one row per evaluation
-    n_q_updates: int = 0
-    rewarded: int = 0  # rewards are known for windows ending at obs <= rewarded
-    wm_loss: float = float("nan")
-    q_loss: float = float("nan")
-    clock: tuple = ()  # (step, wall time, CPU time) when this process started training
+    Q_φ with its target and optimiser, the buffer B, and the bookkeeping a checkpoint restores.
+    Initialize θ_new, θ_old, φ and B; with cfg.resume, continue the run in the run folder from its
+    checkpoint. Writes config.json."""
 
-    @property
-    def ckpt_path(self):
-        return os.path.join(self.out, "checkpoint.pt")
+    def __init__(self, cfg, make_signal, method):
+        torch.set_num_threads(cfg.threads)
+        self.cfg, self.method, self.device, self.out = cfg, method, pick_device(cfg.device), run_dir(cfg)
+        os.makedirs(self.out, exist_ok=True)
+        self.ckpt_path = os.path.join(self.out, "checkpoint.pt")
+        self.env = env = envs.PlayroomEnv(cfg.world, cfg.animate, cfg.stochastic)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.wm = world_model(env, cfg).to(self.device)
+        self.wm_opt = adam(self.wm.parameters(), cfg.wm_lr)
+        self.signal = make_signal(self.wm, cfg)
+        self.q, self.q_target = (QNetwork(envs.OBS_DIM, cfg.q_hidden, int(env.action_space.n)).to(self.device)
+                                 for _ in range(2))
+        self.q_target.load_state_dict(self.q.state_dict())
+        self.q_opt = adam(self.q.parameters(), cfg.q_lr)
+        self.buf = Replay(cfg.steps, envs.OBS_DIM, cfg.tau_in + cfg.tau_out)
+        self.val = validation_windows(env, cfg)  # Section 6's μ
+        self.reward_scale = RewardScale(cfg.reward_norm)
+        self.metrics, self.n_q_updates, self.wm_loss, self.q_loss = [], 0, float("nan"), float("nan")
+        self.rewarded = self.buf.window - 1  # rewards are known for windows ending at obs <= rewarded
+        if cfg.resume and os.path.exists(self.ckpt_path):
+            self.resume(torch.load(self.ckpt_path, weights_only=False))
+        else:
+            obs, info = env.reset(seed=cfg.seed)
+            self.buf.obs[0], self.buf.seen[0] = obs, info["visible_quadrant"]
+        with open(os.path.join(self.out, "config.json"), "w") as f:
+            json.dump({**dataclasses.asdict(cfg), "method": method}, f, indent=1)
+        self.clock = (self.buf.n, time.perf_counter(), time.process_time())  # for steps/s
 
     def tensor(self, x):
         return torch.as_tensor(x, device=self.device)
+
+    @torch.no_grad()
+    def act(self, eps):
+        """a_t ~ π_φ: ε-greedy on Q_φ(x_{t-2:t}); uniform for a signal that trains no controller."""
+        if not self.signal.trains_controller or self.rng.random() < eps:
+            return int(self.rng.integers(self.env.action_space.n))
+        s = np.concatenate([self.buf.obs[max(self.buf.n - 1, 0)], self.buf.obs[self.buf.n]])  # (2 D,)
+        return int(self.q(self.tensor(s)[None]).argmax())
+
+    def sample_batch(self):
+        """b_j ~ B: cfg.batch window ends, uniform over the buffer (its last cfg.buffer steps if set), each
+        with the cfg.q_nstep steps after it in the buffer."""
+        cfg, buf = self.cfg, self.buf
+        lo = max(buf.window, buf.n - cfg.buffer + 1) if cfg.buffer else buf.window
+        return self.rng.integers(lo, buf.n + 2 - cfg.q_nstep, cfg.batch)
+
+    def check_finite(self, loss):
+        if not math.isfinite(loss):
+            raise FloatingPointError(f"world-model loss is {loss} at step {self.buf.n}; "
+                                     f"last checkpoint kept in {self.ckpt_path}")
+        return loss
+
+    def replayed_rewards(self, ends):
+        """r (B, n): the signal's score of the n = cfg.q_nstep windows after each replayed transition (ends
+        (B,) window ends) over the current reward scale: the DQN's rewards under --q-reward current."""
+        scores = [self.signal.score(*map(self.tensor, self.buf.windows(ends + i))) for i in range(self.cfg.q_nstep)]
+        return self.reward_scale.divide(torch.stack(scores, 1))
+
+    def checkpoint(self):
+        """Everything a resumed run needs, as plain data (state dicts, arrays), plus the env object."""
+        return dict(wm=self.wm.state_dict(), wm_opt=self.wm_opt.state_dict(), signal=self.signal.state_dict(),
+                    q=self.q.state_dict(), q_target=self.q_target.state_dict(), q_opt=self.q_opt.state_dict(),
+                    buffer=vars(self.buf), env=self.env, metrics=self.metrics, n_q_updates=self.n_q_updates,
+                    rewarded=self.rewarded, reward_scale=vars(self.reward_scale), rng=self.rng.bit_generator.state,
+                    torch_rng=torch.get_rng_state())
+
+    def resume(self, ck):
+        for name in ("wm", "wm_opt", "signal", "q", "q_target", "q_opt"):
+            getattr(self, name).load_state_dict(ck[name])
+        self.env, self.metrics, self.n_q_updates, self.rewarded = ck["env"], ck["metrics"], ck["n_q_updates"], ck["rewarded"]
+        vars(self.buf).update(ck["buffer"]), vars(self.reward_scale).update(ck["reward_scale"])
+        self.buf.grow(self.cfg.steps)  # a resumed run may be extended
+        self.rng.bit_generator.state = ck["rng"]
+        torch.set_rng_state(ck["torch_rng"])
+
+    def log_and_checkpoint(self, eps):
+        """One evaluation row, appended to metrics.csv, and a checkpoint (atomic: temp file + rename)."""
+        buf, (t0, wall, cpu) = self.buf, self.clock
+        row = evaluate(self.cfg, self.env, self.wm, self.val, buf, self.metrics)
+        row.update(step=buf.n, epsilon=eps, wm_loss=self.wm_loss, q_loss=self.q_loss,
+                   steps_per_s=(buf.n - t0) / (time.perf_counter() - wall),
+                   steps_per_cpu_s=(buf.n - t0) / (time.process_time() - cpu))  # robust to other jobs
+        self.metrics.append(row)
+        write_metrics(self.out, self.metrics)
+        torch.save(self.checkpoint(), self.ckpt_path + ".tmp")
+        os.replace(self.ckpt_path + ".tmp", self.ckpt_path)  # a killed run never leaves half a checkpoint
+        return row
+
+    def finish(self):
+        """The summary (summary.json), figures, the attention log (seen.npy) and, with --gif, the policy GIF."""
+        summary = summarize(self.cfg, self.metrics, self.buf, self.env)
+        plot_run(self.out, self.cfg, self.metrics, self.buf, self.env)
+        with open(os.path.join(self.out, "summary.json"), "w") as f:
+            json.dump(summary, f, indent=1)
+        np.save(os.path.join(self.out, "seen.npy"), self.buf.seen[1:self.buf.n + 1])
+        if self.cfg.gif:
+            save_policy_gif(os.path.join(self.out, "policy.gif"), self.cfg, self.q, self.device)
+        return summary
 
 
 def world_model(env, cfg):
@@ -575,118 +647,6 @@ def world_model(env, cfg):
     return ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, cfg.tau_in, cfg.tau_out, cfg.hidden,
                                pos_scale=envs.ROOM_HALF, n_actions=int(env.action_space.n),
                                displacement=not cfg.absolute_pos)
-
-
-def setup(cfg, make_signal, method):
-    """Initialize θ_new, θ_old (inside the signal), φ and the buffer B; with --resume, continue the run in
-    the run folder from its checkpoint. Writes config.json."""
-    torch.set_num_threads(cfg.threads)
-    device = pick_device(cfg.device)
-    out = run_dir(cfg)
-    os.makedirs(out, exist_ok=True)
-    env = envs.PlayroomEnv(cfg.world, cfg.animate, cfg.stochastic)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    wm = world_model(env, cfg).to(device)
-    wm_opt = adam(wm.parameters(), cfg.wm_lr)
-    signal = make_signal(wm, cfg)
-    n_actions = int(env.action_space.n)
-    q = QNetwork(envs.OBS_DIM, cfg.q_hidden, n_actions).to(device)
-    q_target = QNetwork(envs.OBS_DIM, cfg.q_hidden, n_actions).to(device)
-    q_target.load_state_dict(q.state_dict())
-    q_opt = adam(q.parameters(), cfg.q_lr)
-    buf = Replay(cfg.steps, envs.OBS_DIM, cfg.tau_in + cfg.tau_out)
-    run = Run(cfg, method, out, device, env, wm, wm_opt, signal, q, q_target, q_opt, buf,
-              validation_windows(env, cfg), RewardScale(cfg.reward_norm), rng, rewarded=buf.window - 1)
-    if cfg.resume and os.path.exists(run.ckpt_path):
-        resume(run, torch.load(run.ckpt_path, weights_only=False))
-    else:
-        obs, info = env.reset(seed=cfg.seed)
-        buf.obs[0], buf.seen[0] = obs, info["visible_quadrant"]
-    with open(os.path.join(out, "config.json"), "w") as f:
-        json.dump({**dataclasses.asdict(cfg), "method": method}, f, indent=1)
-    run.clock = (buf.n, time.perf_counter(), time.process_time())
-    return run
-
-
-@torch.no_grad()
-def act(run, eps):
-    """a_t ~ π_φ: ε-greedy on Q_φ(x_{t-2:t}); uniform for a signal that trains no controller."""
-    if not run.signal.trains_controller or run.rng.random() < eps:
-        return int(run.rng.integers(run.env.action_space.n))
-    s = np.concatenate([run.buf.obs[max(run.buf.n - 1, 0)], run.buf.obs[run.buf.n]])  # (2 D,)
-    return int(run.q(run.tensor(s)[None]).argmax())
-
-
-def sample_batch(buf, cfg, rng):
-    """b_j ~ B: cfg.batch window ends, uniform over the buffer (its last cfg.buffer steps if set), each with
-    the cfg.q_nstep steps after it in the buffer."""
-    lo = max(buf.window, buf.n - cfg.buffer + 1) if cfg.buffer else buf.window
-    return rng.integers(lo, buf.n + 2 - cfg.q_nstep, cfg.batch)
-
-
-def check_finite(loss, step, ckpt_path):
-    if not math.isfinite(loss):
-        raise FloatingPointError(f"world-model loss is {loss} at step {step}; last checkpoint kept in {ckpt_path}")
-    return loss
-
-
-def replayed_rewards(run, ends, n):
-    """r (B, n): the signal's score of the n windows after each replayed transition (ends (B,) window ends),
-    divided by the current reward scale: the DQN's rewards under --q-reward current."""
-    scores = [run.signal.score(*map(run.tensor, run.buf.windows(ends + i))) for i in range(n)]
-    return run.reward_scale.divide(torch.stack(scores, 1))
-
-
-def checkpoint(run):
-    """Everything a resumed run needs, as plain data (state dicts, arrays), plus the env object."""
-    return dict(wm=run.wm.state_dict(), wm_opt=run.wm_opt.state_dict(), signal=run.signal.state_dict(),
-                q=run.q.state_dict(), q_target=run.q_target.state_dict(), q_opt=run.q_opt.state_dict(),
-                buffer=vars(run.buf), env=run.env, metrics=run.metrics, n_q_updates=run.n_q_updates,
-                rewarded=run.rewarded, reward_scale=vars(run.reward_scale), rng=run.rng.bit_generator.state,
-                torch_rng=torch.get_rng_state())
-
-
-def resume(run, ck):
-    run.wm.load_state_dict(ck["wm"]), run.wm_opt.load_state_dict(ck["wm_opt"])
-    run.signal.load_state_dict(ck["signal"])
-    run.q.load_state_dict(ck["q"]), run.q_target.load_state_dict(ck["q_target"]), run.q_opt.load_state_dict(ck["q_opt"])
-    run.env, run.metrics, run.n_q_updates, run.rewarded = ck["env"], ck["metrics"], ck["n_q_updates"], ck["rewarded"]
-    vars(run.buf).update(ck["buffer"]), vars(run.reward_scale).update(ck["reward_scale"])
-    run.buf.grow(run.cfg.steps)  # a resumed run may be extended
-    run.rng.bit_generator.state = ck["rng"]
-    torch.set_rng_state(ck["torch_rng"])
-
-
-def save_checkpoint(path, state):
-    tmp = path + ".tmp"
-    torch.save(state, tmp)
-    os.replace(tmp, path)  # atomic: a killed run never leaves half a checkpoint
-
-
-def log_and_checkpoint(run, eps):
-    """One evaluation row (appended to metrics.csv) and a checkpoint; returns the row."""
-    buf, (t0, wall, cpu) = run.buf, run.clock
-    row = evaluate(run.cfg, run.env, run.wm, run.val, buf, run.metrics)
-    row.update(step=buf.n, epsilon=eps, wm_loss=run.wm_loss, q_loss=run.q_loss,
-               steps_per_s=(buf.n - t0) / (time.perf_counter() - wall),
-               steps_per_cpu_s=(buf.n - t0) / (time.process_time() - cpu))  # robust to other jobs
-    run.metrics.append(row)
-    write_metrics(run.out, run.metrics)
-    save_checkpoint(run.ckpt_path, checkpoint(run))
-    return row
-
-
-def finish(run):
-    """The summary (summary.json), figures, the attention log (seen.npy) and, with --gif, the policy GIF."""
-    summary = summarize(run.cfg, run.metrics, run.buf, run.env)
-    plot_run(run.out, run.cfg, run.metrics, run.buf, run.env)
-    with open(os.path.join(run.out, "summary.json"), "w") as f:
-        json.dump(summary, f, indent=1)
-    np.save(os.path.join(run.out, "seen.npy"), run.buf.seen[1:run.buf.n + 1])
-    if run.cfg.gif:
-        save_policy_gif(os.path.join(run.out, "policy.gif"), run.cfg, run.q, run.device)
-    return summary
 
 
 def run_dir(cfg):
