@@ -1,5 +1,6 @@
 """Curiosity baselines on hand-made cases, the sweep (presets, runs, skipping, files), Tables 1-2 and Figure 5a
 aggregation; benchmarks (-m bench) for γ-Progress against random gaze and for its speed."""
+import copy
 import csv
 import dataclasses
 import json
@@ -482,3 +483,27 @@ def test_bench_gamma_progress_speed(tmp_path):
     summary = gp.train(dataclasses.replace(gp.Config(), quiet=True, out=str(tmp_path), name="speed"))
     print(f"{summary['steps_per_s']:.1f} env steps/s ({summary['steps_per_cpu_s']:.1f} per CPU-second)")
     assert summary["steps_per_s"] >= 250
+
+
+def same(a, b):
+    """Nested state (dicts, lists, tensors, arrays, numbers) equal everywhere."""
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(u, v) for u, v in zip(a, b))
+    if isinstance(a, torch.Tensor):
+        return torch.equal(a, b)
+    return np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("method", bl.METHODS)
+def test_score_of_replayed_windows_has_no_side_effects(method):
+    """Every signal's score(x, a) leaves its state as it was and repeats itself; reward(x, a) may move running
+    statistics (RND's observation normalisation, γ/δ-Progress's per-group ρ)."""
+    sig = bl.make_signal(model(), dataclasses.replace(bl.Config(), method=method))
+    x, a = seen_batch()
+    sig.reward(x, a)
+    before = copy.deepcopy(sig.state_dict())
+    first = sig.score(x, a)
+    assert first.shape == (len(x),) and torch.equal(sig.score(x, a), first)
+    assert same(sig.state_dict(), before)

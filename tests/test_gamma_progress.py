@@ -4,6 +4,7 @@ import csv
 import dataclasses
 import math
 import os
+import re
 import subprocess
 import sys
 
@@ -455,3 +456,46 @@ def test_printed_rewards_are_eq6_per_window_stored_at_collection_one_update_per_
     stored = torch.load(os.path.join(tmp_path, "run", "checkpoint.pt"), weights_only=False)["buffer"]["rew"]
     rewards = torch.cat([out for _, out, _ in calls]).numpy()
     assert np.allclose(stored[cfg.prefill - 1:cfg.steps], rewards[-(cfg.steps - cfg.prefill + 1):])  # not rescaled
+
+
+# -- the core pieces copy out alone ---------------------------------------------------------------------
+CORE = (gp.split_obs, gp.ComponentWorldModel, gp.world_model_loss, gp.paired_loss, gp.Signal, gp.GammaProgress,
+        gp.frozen_copy, gp.ema)
+
+
+def test_gamma_progress_and_the_world_model_run_copied_into_a_module_of_their_own(tmp_path, monkeypatch):
+    """GammaProgress + ComponentWorldModel and what they use, copied by their source into a module that
+    imports only numpy and torch (room size and actions passed in as arguments), give a reward and an update,
+    and the same numbers as the repository's classes."""
+    import importlib.util
+    import inspect
+    header = ("import math\nimport pickle\n\nimport numpy as np\nimport torch\nimport torch.nn as nn\n"
+              "import torch.nn.functional as F\n\n\n")
+    src = header + "\n\n".join(inspect.getsource(piece) for piece in CORE)
+    assert not re.search(r"\bimport\b(?!.*\b(math|pickle|numpy|torch)\b)|\b(envs|gp|cfg)\.", src)  # numpy, torch only
+    (tmp_path / "awml_core.py").write_text(src)
+    spec = importlib.util.spec_from_file_location("awml_core", tmp_path / "awml_core.py")
+    core = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "awml_core", core)  # as an import registers it (frozen_copy pickles)
+    spec.loader.exec_module(core)
+
+    def run(mod):  # two groups (one agent, two agents), 3 actions, positions in units of 5
+        torch.manual_seed(0)
+        wm = mod.ComponentWorldModel([[0], [1, 2]], n_slots=3, obs_dim=3 * 3 + 2, tau_in=2, tau_out=2, hidden=8,
+                                     pos_scale=5.0, n_actions=3)
+        sig = mod.GammaProgress(wm, gamma=0.9, group_rate=0.0)
+        g = torch.Generator().manual_seed(1)
+        x, a = torch.rand(4, 4, 11, generator=g), torch.randint(0, 3, (4, 3), generator=g)  # (B, W, D), (B, W - 1)
+        x[..., 6:9] = (x[..., 6:9] > 0.5).float()  # masks m
+        first = sig.reward(x, a)  # θ_old = θ_new = θ_0: no progress
+        opt = torch.optim.Adam(wm.parameters(), lr=1e-2)
+        for _ in range(20):
+            loss = wm.loss(x, a).sum(0).mean()
+            opt.zero_grad(), loss.backward(), opt.step()
+            sig.update(x, a)  # Eq. 5
+        return first, sig.reward(x, a)
+
+    first, r = run(core)
+    assert torch.equal(first, torch.zeros(4)) and r.shape == (4,) and r.mean() > 0  # θ_new has learned more
+    ref_first, ref_r = run(gp)
+    assert torch.equal(first, ref_first) and torch.equal(r, ref_r)
