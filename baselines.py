@@ -34,7 +34,8 @@ METHODS = ("gamma", "delta", "rnd", "disagreement", "adversarial", "random")
 
 @dataclass
 class Config(gp.Config):
-    method: str = arg("rnd", "curiosity signal", choices=METHODS)
+    method: str = arg("rnd", "the curiosity signal (Section 6): γ-Progress (gamma), δ-Progress (delta, Eq. 3), RND, "
+                             "Disagreement (Eq. 9), Adversarial (Eq. 8) or random gaze", choices=METHODS)
     delta: int = arg(1, "δ-Progress: θ_old is the world model δ updates ago (Eq. 3; the paper uses 1..3)")
     ensemble: int = arg(3, "Disagreement: N world models (the paper's best, N = 3)")
     out: str = arg("runs/baselines", "parent folder of the run folder")
@@ -230,7 +231,7 @@ def run_one(cfg):
                     method=cfg.method)
 
 
-# -- the comparison sweep (Section 6) -----------------------------------------------------------------
+# -- the comparison sweep (Section 6): methods x worlds x behaviours x seeds, run in parallel (ours) ------
 
 SWEEP_PRESETS = {  # quick: 2 animate behaviours, deterministic, 3 seeds, reduced steps; full: the paper's 8 behaviours
     # (4 animate x deterministic/stochastic, Table 2's denominators) at laptop scale; paper: its 10 seeds and steps
@@ -287,31 +288,6 @@ def stale_runs(configs):
         if diff:
             stale.append((run_dir(c), diff[0]))
     return stale
-
-
-def parse_sets(pairs, config_cls=Config):
-    """--set KEY=VALUE ... -> {field: value}, converted to the Config field's type; ValueError if not a field."""
-    fields = {f.name: f for f in dataclasses.fields(config_cls)}
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        key = key.strip().replace("-", "_")
-        if key in SWEEP_AXES:
-            raise ValueError(f"--set {pair!r}: {key} is set by the sweep itself (its own flag)")
-        if not sep or key not in fields:
-            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY a Config field "
-                             f"(e.g. group_rate=0, reward_norm=0; see python gamma_progress.py --help)")
-        kind = type(fields[key].default)
-        if kind is bool:
-            if value.lower() not in ("true", "false", "1", "0"):
-                raise ValueError(f"--set {pair!r}: {key} takes true or false")
-            out[key] = value.lower() in ("true", "1")
-        else:
-            try:
-                out[key] = kind(value)
-            except ValueError:
-                raise ValueError(f"--set {pair!r}: {key} takes a {kind.__name__}") from None
-    return out
 
 
 def _run_quietly(cfg):
@@ -417,6 +393,9 @@ def load_results(configs):
                             curve=([int(r["step"]) for r in rows], [float(r[f"val_{c.animate}"]) for r in rows]),
                             seen=seen))
     return results
+
+
+# -- Tables 1-2 and Figures 3-4 (Section 6) -----------------------------------------------------------
 
 
 def quadrant_counts(seen):
@@ -642,15 +621,6 @@ def plot_figure5a(rows, path):
     plt.close(fig)
 
 
-def require_fresh(parser, configs):
-    """Stop with the stale run folders named, before any run is started or aggregated."""
-    stale = stale_runs(configs)
-    if stale:
-        names = "; ".join(f"{d} ({k})" for d, k in stale[:3]) + (f" and {len(stale) - 3} more" if len(stale) > 3 else "")
-        parser.error(f"{len(stale)} run folder(s) hold a run of another config: {names}. Delete them or use "
-                     f"another --out.")
-
-
 # -- the ablation ladder: from Algorithm 1 as printed to our defaults -----------------------------------
 
 # Each row adds one departure to the row above; the last row is gamma_progress's default Config.
@@ -689,31 +659,41 @@ def ladder_markdown(rows_results, behaviors):
     return "\n".join(lines) + "\n"
 
 
-def ladder_main(argv):
-    p = argparse.ArgumentParser(prog="python baselines.py ladder", description="The ablation ladder: γ-Progress "
-                                "from Algorithm 1 as printed to the defaults, one departure per row, Random beside "
-                                "it (Mixture world); writes ladder.md in --out.")
-    p.add_argument("--behaviors", nargs="+", choices=envs.ANIMATE, default=["chasing", "mimicry"],
-                   help="animate behaviours (deterministic)")
-    p.add_argument("--seeds", type=int, default=6, help="seeds 0..N-1 per row and behaviour")
-    p.add_argument("--steps", type=int, default=gp.Config.steps, help="env steps per run")
-    p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
-    p.add_argument("--out", default="runs/baselines/ladder", help="ladder folder")
-    p.add_argument("--no-run", action="store_true", help="only aggregate the runs that have finished")
-    args = p.parse_args(argv)
-    if args.seeds < 1 or args.steps < 1 or args.workers < 1:
-        p.error("--seeds, --steps and --workers must be >= 1")
-    rows = ladder_configs(args.out, args.behaviors, args.seeds, args.steps)
-    configs = [c for _, cs in rows for c in cs]
-    require_fresh(p, configs)
-    if not args.no_run:
-        run_sweep(configs, args.workers)
-    md = ladder_markdown([(label, load_results(cs)) for label, cs in rows], args.behaviors)
-    with open(os.path.join(args.out, "ladder.md"), "w") as f:
-        f.write(md)
-    print(md)
-    print(f"wrote {args.out}/ladder.md")
-    return md
+# -- command line: one run, compare, ladder ----------------------------------------------------------
+
+
+def require_fresh(parser, configs):
+    """Stop with the stale run folders named, before any run is started or aggregated."""
+    stale = stale_runs(configs)
+    if stale:
+        names = "; ".join(f"{d} ({k})" for d, k in stale[:3]) + (f" and {len(stale) - 3} more" if len(stale) > 3 else "")
+        parser.error(f"{len(stale)} run folder(s) hold a run of another config: {names}. Delete them or use "
+                     f"another --out.")
+
+
+def parse_sets(pairs, config_cls=Config):
+    """--set KEY=VALUE ... -> {field: value}, converted to the Config field's type; ValueError if not a field."""
+    fields = {f.name: f for f in dataclasses.fields(config_cls)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        key = key.strip().replace("-", "_")
+        if key in SWEEP_AXES:
+            raise ValueError(f"--set {pair!r}: {key} is set by the sweep itself (its own flag)")
+        if not sep or key not in fields:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY a Config field "
+                             f"(e.g. group_rate=0, reward_norm=0; see python gamma_progress.py --help)")
+        kind = type(fields[key].default)
+        if kind is bool:
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"--set {pair!r}: {key} takes true or false")
+            out[key] = value.lower() in ("true", "1")
+        else:
+            try:
+                out[key] = kind(value)
+            except ValueError:
+                raise ValueError(f"--set {pair!r}: {key} takes a {kind.__name__}") from None
+    return out
 
 
 def compare_parser():
@@ -787,7 +767,32 @@ def compare_main(argv):
     print(f"wrote {out}/tables.md, figure3.png, figure4.png" + (", figure5a.png" if human else ""))
 
 
-# -- main ----------------------------------------------------------------------------------------------
+def ladder_main(argv):
+    p = argparse.ArgumentParser(prog="python baselines.py ladder", description="The ablation ladder: γ-Progress "
+                                "from Algorithm 1 as printed to the defaults, one departure per row, Random beside "
+                                "it (Mixture world); writes ladder.md in --out.")
+    p.add_argument("--behaviors", nargs="+", choices=envs.ANIMATE, default=["chasing", "mimicry"],
+                   help="animate behaviours (deterministic)")
+    p.add_argument("--seeds", type=int, default=6, help="seeds 0..N-1 per row and behaviour")
+    p.add_argument("--steps", type=int, default=gp.Config.steps, help="env steps per run")
+    p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    p.add_argument("--out", default="runs/baselines/ladder", help="ladder folder")
+    p.add_argument("--no-run", action="store_true", help="only aggregate the runs that have finished")
+    args = p.parse_args(argv)
+    if args.seeds < 1 or args.steps < 1 or args.workers < 1:
+        p.error("--seeds, --steps and --workers must be >= 1")
+    rows = ladder_configs(args.out, args.behaviors, args.seeds, args.steps)
+    configs = [c for _, cs in rows for c in cs]
+    require_fresh(p, configs)
+    if not args.no_run:
+        run_sweep(configs, args.workers)
+    md = ladder_markdown([(label, load_results(cs)) for label, cs in rows], args.behaviors)
+    with open(os.path.join(args.out, "ladder.md"), "w") as f:
+        f.write(md)
+    print(md)
+    print(f"wrote {args.out}/ladder.md")
+    return md
+
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["compare"]:
