@@ -682,7 +682,7 @@ def parse_sets(pairs, config_cls=Config):
             raise ValueError(f"--set {pair!r}: {key} is set by the sweep itself (its own flag)")
         if not sep or key not in fields:
             raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY a Config field "
-                             f"(e.g. group_rate=0, reward_norm=0; see python gamma_progress.py --help)")
+                             f"(e.g. group-rate=0, reward-norm=0; see python gamma_progress.py --help)")
         kind = type(fields[key].default)
         if kind is bool:
             if value.lower() not in ("true", "false", "1", "0"):
@@ -721,7 +721,8 @@ def compare_parser():
                    "full and paper)")
     p.add_argument("--no-run", action="store_true", help="only aggregate the runs that have finished")
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
-                   help="Config fields for every run of the sweep, e.g. --set update_every=1 reward_norm=0")
+                   help="Config fields for every run of the sweep (their flags' names without --), e.g. "
+                        "--set update-every=1 reward-norm=0")
     return p
 
 

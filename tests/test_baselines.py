@@ -346,6 +346,11 @@ def test_set_rejects_unknown_fields_and_bad_values(bad):
         bl.parse_sets(bad)
 
 
+def test_set_takes_the_flags_spelling_or_the_field_name():
+    assert bl.parse_sets(["update-every=2", "reward_norm=0", "absolute-pos=true"]) == dict(
+        update_every=2, reward_norm=0.0, absolute_pos=True)
+
+
 def test_ladder_adds_one_departure_per_row_and_ends_at_the_defaults(tmp_path):
     rows = bl.ladder_configs(str(tmp_path), ("chasing",), 2, 500)
     assert [label for label, _ in rows][0].startswith("printed") and rows[-1][0].startswith("Random")
