@@ -463,21 +463,27 @@ CORE = (gp.split_obs, gp.ComponentWorldModel, gp.world_model_loss, gp.paired_los
         gp.frozen_copy, gp.ema)
 
 
-def test_gamma_progress_and_the_world_model_run_copied_into_a_module_of_their_own(tmp_path, monkeypatch):
-    """GammaProgress + ComponentWorldModel and what they use, copied by their source into a module that
-    imports only numpy and torch (room size and actions passed in as arguments), give a reward and an update,
-    and the same numbers as the repository's classes."""
+def copied(pieces, tmp_path, monkeypatch, name):
+    """The pieces' source in a module `name` that imports only math, pickle, numpy and torch."""
     import importlib.util
     import inspect
     header = ("import math\nimport pickle\n\nimport numpy as np\nimport torch\nimport torch.nn as nn\n"
               "import torch.nn.functional as F\n\n\n")
-    src = header + "\n\n".join(inspect.getsource(piece) for piece in CORE)
+    src = header + "\n\n".join(inspect.getsource(piece) for piece in pieces)
     assert not re.search(r"\bimport\b(?!.*\b(math|pickle|numpy|torch)\b)|\b(envs|gp|cfg)\.", src)  # numpy, torch only
-    (tmp_path / "awml_core.py").write_text(src)
-    spec = importlib.util.spec_from_file_location("awml_core", tmp_path / "awml_core.py")
-    core = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "awml_core", core)  # as an import registers it (frozen_copy pickles)
-    spec.loader.exec_module(core)
+    (tmp_path / f"{name}.py").write_text(src)
+    spec = importlib.util.spec_from_file_location(name, tmp_path / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, mod)  # as an import registers it (frozen_copy pickles)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_gamma_progress_and_the_world_model_run_copied_into_a_module_of_their_own(tmp_path, monkeypatch):
+    """GammaProgress + ComponentWorldModel and what they use, copied by their source into a module that
+    imports only numpy and torch (room size and actions passed in as arguments), give a reward and an update,
+    and the same numbers as the repository's classes."""
+    core = copied(CORE, tmp_path, monkeypatch, "awml_core")
 
     def run(mod):  # two groups (one agent, two agents), 3 actions, positions in units of 5
         torch.manual_seed(0)
@@ -499,3 +505,17 @@ def test_gamma_progress_and_the_world_model_run_copied_into_a_module_of_their_ow
     assert torch.equal(first, torch.zeros(4)) and r.shape == (4,) and r.mean() > 0  # θ_new has learned more
     ref_first, ref_r = run(gp)
     assert torch.equal(first, ref_first) and torch.equal(r, ref_r)
+
+
+def test_the_replay_and_the_dqn_update_run_copied_into_a_module_of_their_own(tmp_path, monkeypatch):
+    dqn = copied((gp.QNetwork, gp.n_step_target, gp.dqn_update, gp.Replay), tmp_path, monkeypatch, "awml_dqn")
+    buf = dqn.Replay(20, 3, 4)  # 20 steps of 3-dim observations, windows of 4
+    for j in range(20):
+        buf.add(np.full(3, j + 1, np.float32), j % 2, -1)
+    buf.rew[:] = 1.0
+    torch.manual_seed(0)
+    q, q_target = dqn.QNetwork(3, 8, 2), dqn.QNetwork(3, 8, 2)
+    opt = torch.optim.Adam(q.parameters(), lr=1e-2)
+    s, a, r, s_next = map(torch.as_tensor, buf.transitions(np.array([5, 9, 12]), n=2))
+    losses = [dqn.dqn_update(q, q_target, opt, s, a, r, s_next, 0.5) for _ in range(50)]
+    assert r.shape == (3, 2) and losses[-1] < losses[0]
