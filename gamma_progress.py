@@ -808,6 +808,8 @@ def check(cfg):
                  if not 0.0 <= getattr(cfg, k) <= 1.0]
     if cfg.val_len < cfg.tau_in + cfg.tau_out:
         problems.append("--val-len must be >= tau_in + tau_out")
+    if cfg.animate == "peekaboo" and cfg.val_len < 14:
+        problems.append("--val-len must be >= 14 for peekaboo (its validation cases look away between steps 6 and T/2)")
     if cfg.buffer and cfg.buffer < cfg.batch + cfg.tau_in + cfg.tau_out:
         problems.append("--buffer must hold at least batch + tau_in + tau_out steps")
     return "; ".join(problems) or None

@@ -338,7 +338,8 @@ def test_nan_loss_stops_with_step_and_keeps_checkpoint(tmp_path):
 
 
 @pytest.mark.parametrize("argv", [["--steps", "0"], ["--gamma", "1.5"], ["--world", "ocean"], ["--animate", "x"],
-                                  ["--steps", "ten"], ["--val-len", "3"], ["--device", "tpu"]])
+                                  ["--steps", "ten"], ["--val-len", "3"], ["--device", "tpu"],
+                                  ["--animate", "peekaboo", "--val-len", "13"]])
 def test_bad_cli_values_are_argparse_errors(argv, capsys):
     with pytest.raises(SystemExit) as e:
         gp.parse_config(argv)
