@@ -518,7 +518,7 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 run.wm_opt.step()  # θ_new <- θ_new - η_ω ∇L(θ_new, b_j)
                 signal.update(x, a)  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new (Eq. 5)
                 if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
-                    s_j, a_j, r_j, s_next_j = map(run.tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n) stored
+                    s_j, a_j, r_j, s_next_j = map(run.tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n): as paid
                     if cfg.q_reward == "current" and signal.rescores_replay:
                         r_j = run.replayed_rewards(b)  # credited under the current ρ (not in the paper)
                     run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)

@@ -2,7 +2,6 @@
 on validation cases, the end-to-end run (outputs, resume, determinism) and bad input."""
 import csv
 import dataclasses
-import math
 import os
 import re
 import subprocess
