@@ -20,9 +20,9 @@ torch.set_num_threads(1)
 
 
 def tiny(**kw) -> dl.Config:
-    """A config small enough for a few-second run."""
+    """A config small enough for a few-second run, on one torch thread."""
     base = dict(deter=32, units=32, groups=4, classes=4, batch_size=4, seq_len=8, prefill=64, train_ratio=16,
-                horizon=5, log_every=50, ckpt_every=10_000, quiet=True, open_loop_context=3)
+                horizon=5, log_every=50, ckpt_every=10_000, quiet=True, threads=1)
     return dl.Config(**{**base, **kw})
 
 
@@ -123,37 +123,6 @@ def test_lambda_returns_hand_computed():
     assert torch.allclose(ret[:, 0], torch.tensor([4.0915, 5.87, 6.6]))
 
 
-def test_replay_lambda_returns_hand_computed_and_cut_at_episode_starts():
-    gamma, lam = 0.5, 1.0
-    reward, value, zeros = torch.tensor([[0.0, 1.0, 2.0]]), torch.tensor([[10.0, 20.0, 30.0]]), torch.zeros(1, 3)
-    ret, mask = dl.replay_lambda_returns(reward, zeros, zeros, value, gamma, lam)
-    assert torch.allclose(ret, torch.tensor([[1 + 0.5 * (2 + 0.5 * 30), 2 + 0.5 * 30]])) and mask.all()
-    first = torch.tensor([[0.0, 0.0, 1.0]])  # a new episode at t = 2: R_1 := v_1, masked; R_0 bootstraps on it
-    ret, mask = dl.replay_lambda_returns(reward, zeros, first, value, gamma, lam)
-    assert torch.allclose(ret, torch.tensor([[1 + 0.5 * 20, 20.0]])) and mask.tolist() == [[1.0, 0.0]]
-    term = torch.tensor([[0.0, 1.0, 0.0]])  # s_1 terminal: R_0 = r_1 only
-    ret, _ = dl.replay_lambda_returns(reward, term, first, value, gamma, lam)
-    assert ret[0, 0] == 1.0
-
-
-def test_replay_value_loss_is_logged_and_changes_the_critic_step():
-    env = dl.make_env("CartPole-v1")
-    replay = dl.Replay(64, 1, np.random.default_rng(0))
-    for t in range(20):
-        replay.add(dl.make_row(np.zeros((1, 4), np.float32), np.zeros(1, int), np.ones(1), np.array([t == 0]),
-                               np.zeros(1, bool), 2))
-    batch = dl.to_torch(replay.sample(4, 8), env.observation_space, "cpu")
-    critics, stats = [], []
-    for repval in (0.0, 0.3):  # same seed, same batch: only the replay-return term differs
-        torch.manual_seed(0)
-        agent = dl.Agent(env.observation_space, 2, tiny(repval=repval), torch.device("cpu"))
-        stats.append(agent.update(batch))
-        critics.append([p.detach().clone() for p in agent.critic.parameters()])
-    assert "repval" not in stats[0] and stats[1]["repval"] > 0
-    assert stats[0]["actor"] == stats[1]["actor"]  # the actor's step is untouched
-    assert any(not torch.equal(a, b) for a, b in zip(*critics))
-
-
 def test_actor_critic_losses_push_towards_better_action():
     """A bandit in 'imagination': action 1 gets reward 1, action 0 gets 0; the REINFORCE update must
     raise π(1) and the critic must move towards the return."""
@@ -182,6 +151,37 @@ def test_ema_update_moves_slow_towards_fast():
     before = slow.weight.detach().clone()
     dl.ema_update(slow, fast, 0.02)
     assert torch.allclose(slow.weight, 0.98 * before + 0.02 * fast.weight)
+
+
+# -- copyable core: the pieces run from their own source with only numpy/torch imported -------------
+CORE = ["symlog", "symexp", "TwoHot", "mlp", "categorical_probs", "sample_onehot", "RSSM", "kl_losses",
+        "lambda_returns", "ReturnNorm", "Critic", "actor_critic_losses"]
+
+
+def test_core_pieces_copy_into_a_module_of_their_own(tmp_path):
+    """The RSSM, kl_losses, TwoHot and the actor-critic losses, copied as source into a file that imports
+    only numpy and torch, compute what dreamer_lite computes."""
+    import importlib.util
+    import inspect
+    header = ("from typing import Callable\nimport numpy as np\nimport torch\nimport torch.nn as nn\n"
+              "import torch.nn.functional as F\n\n\n")
+    path = tmp_path / "copied.py"
+    path.write_text(header + "\n\n".join(inspect.getsource(getattr(dl, name)) for name in CORE))
+    spec = importlib.util.spec_from_file_location("copied", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    outs = []
+    for lib in (dl, mod):
+        torch.manual_seed(0)
+        rssm = lib.RSSM(embed_dim=6, action_dim=2, deter=16, groups=4, classes=4, units=16)
+        states, post, prior = rssm.observe(torch.randn(3, 5, 6), torch.randn(3, 5, 2), torch.zeros(3, 5))
+        l_dyn, l_rep = lib.kl_losses(post, prior, 4)
+        feat = torch.randn(4, 6, 8)  # (H + 1, N, F)
+        critic, slow = lib.Critic(8, 16, 1), lib.Critic(8, 16, 1)
+        a_loss, c_loss, _ = lib.actor_critic_losses(feat, torch.randn(3, 6), torch.rand(3, 6), torch.randn(3, 6),
+                                                    torch.ones(3, 6), critic, slow, lib.ReturnNorm())
+        outs.append([states["h"], post, prior, l_dyn, l_rep, a_loss, c_loss, lib.TwoHot().encode(torch.arange(3.0))])
+    assert all(torch.equal(a, b) for a, b in zip(*outs))
 
 
 # -- RSSM and replay -------------------------------------------------------------------------------
@@ -365,7 +365,7 @@ def test_world_model_loss_falls_on_fixed_cartpole_batch():
     assert batch["is_terminal"].sum() > 0  # the batch holds episode ends
     history = []
     for _ in range(200):
-        loss, parts, _ = agent.wm.loss(batch, cfg.free_nats, (1.0, 0.5, 0.1))
+        loss, parts, _ = agent.wm.loss(batch, 1.0, (1.0, 0.5, 0.1))
         agent.opt_wm.zero_grad()
         loss.backward()
         agent.opt_wm.step()
@@ -523,15 +523,19 @@ def cartpole_batch(B=4, T=8):
 @pytest.mark.skipif(not any(shutil.which(c) for c in ("g++", "clang++", "c++")), reason="needs a C++ compiler")
 def test_compiled_update_matches_eager():
     """--compile computes the eager update: same random draws (fallback_random), so after two updates the
-    losses and every parameter agree up to float rounding (a mis-wired compiled loss would not)."""
+    losses and every parameter agree up to float rounding (a mis-wired compiled loss would not), and it
+    really compiled (a fall-back to eager would warn, and agree trivially)."""
     env, batch = dl.make_env("CartPole-v1"), cartpole_batch()
     stats, params = [], []
     for compiled in (False, True):
         torch.manual_seed(0)
-        agent = dl.Agent(env.observation_space, 2, tiny(compile=compiled, imag_starts=16), torch.device("cpu"))
-        init = [p.detach().clone() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters()]
-        torch.manual_seed(1)
-        stats.append([agent.update(batch) for _ in range(2)])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            agent = dl.Agent(env.observation_space, 2, tiny(compile=compiled, imag_starts=16), torch.device("cpu"))
+            init = [p.detach().clone() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters()]
+            torch.manual_seed(1)
+            stats.append([agent.update(batch) for _ in range(2)])
+        assert not [str(w.message) for w in caught if "--compile" in str(w.message)]
         params.append([p.detach().clone() for m in (agent.wm, agent.actor, agent.critic) for p in m.parameters()])
     for eager, comp in zip(*stats):
         assert eager.keys() == comp.keys()
@@ -574,6 +578,24 @@ def test_compile_falls_back_to_eager_with_one_warning(monkeypatch, how, says):
     assert eager[0] == fallen[0] and all(torch.equal(p, q) for p, q in zip(eager[1], fallen[1]))  # same numbers
 
 
+@pytest.mark.parametrize("phase", ["update_world_model", "imagined_losses"])
+def test_eager_update_error_raises_not_falls_back(monkeypatch, phase):
+    """Only a compiled phase falls back to eager: an exception in an eager update propagates, with no
+    "--compile" warning and no second try."""
+    calls = []
+
+    def broken(self, *a, **k):
+        calls.append(1)
+        raise RuntimeError("a bug in the update")
+    monkeypatch.setattr(dl.Agent, phase, broken)
+    agent = dl.Agent(dl.make_env("CartPole-v1").observation_space, 2, tiny(), torch.device("cpu"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning would fail the test
+        with pytest.raises(RuntimeError, match="a bug in the update"):
+            agent.update(cartpole_batch())
+    assert calls == [1]
+
+
 def test_greedy_evaluation_logged_and_leaves_training_unchanged(tmp_path, monkeypatch):
     """eval_return appears on evaluation rows only, is reproducible, and evaluating (on a fork of the
     RNG, on env seeds of its own) does not change any training column."""
@@ -596,7 +618,7 @@ def test_imagination_from_a_subset_of_starts():
     cfg = tiny(imag_starts=5)
     agent = dl.Agent(env.observation_space, 2, cfg, torch.device("cpu"))
     seen = []
-    agent.update_actor_critic = lambda start, start_cont, replay=None: seen.append(start["h"].shape) or {}
+    agent.update_actor_critic = lambda start, start_cont: seen.append(start["h"].shape) or {}
     rows = [dl.make_row(np.zeros((1, 4), np.float32), np.zeros(1, int), np.ones(1), np.array([t == 0]),
                         np.zeros(1, bool), 2) for t in range(cfg.seq_len)]
     replay = dl.Replay(64, 1, np.random.default_rng(0))
@@ -639,7 +661,7 @@ def test_target_return_logs_the_stopping_step_once(tmp_path, monkeypatch):
     assert steps[-1] == out["env_steps"] and len(steps) == len(set(steps))
 
 
-def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch):
+def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch, eval_outcomes):
     """ladder_table drives the agent through envs.evaluate (reset/act on single observations) and
     writes RWM Table 1: per task SR, SL, SVR over the episodes, reproducibly."""
     monkeypatch.chdir(tmp_path)
@@ -647,7 +669,9 @@ def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch):
     out = dl.train(cfg)
     table = out["table1"]
     assert set(table) == {"stone", "iron", "gold", "diamond"}
-    assert all(t["episodes"] == 1 and 0 <= t["SR"] <= 1 and 0 <= t["SVR"] <= 1 for t in table.values())
+    assert all(t["episodes"] == 1 for t in table.values())
+    played = eval_outcomes()  # what the evaluation episode's env recorded
+    assert {t: {k: table[t][k] for k in ("SR", "SVR")} for t in played} == played
     saved = dl.json.load(open(os.path.join(out["run_dir"], "eval.json")))
     assert saved["seeds"] == [1_000_005, 1_000_005] and saved["table1"]["stone"]["SR"] == table["stone"]["SR"]
     with pytest.raises(ValueError, match="needs a VoxelMine env"):
@@ -684,10 +708,12 @@ def test_nan_loss_stops_with_step_and_keeps_checkpoint(tmp_path, monkeypatch):
 
 
 def test_cli_parses_every_config_field():
-    cfg = dl.parse_config(["--steps", "7", "--no-plots", "--train_ratio", "2.5", "--env", "X"])
+    cfg = dl.parse_config(["--steps", "7", "--no-plots", "--train-ratio", "2.5", "--env", "X"])
     assert (cfg.steps, cfg.plots, cfg.train_ratio, cfg.env) == (7, False, 2.5, "X")
     helps = dl._field_help()
     assert set(helps) == {f.name for f in dataclasses.fields(dl.Config)}  # every flag explained
+    with pytest.raises(SystemExit):  # one spelling across the scripts: dashes
+        dl.parse_config(["--train_ratio", "2.5"])
 
 
 def test_per_env_defaults_fill_only_the_flags_not_given_and_help_prints_them(capsys):
@@ -696,14 +722,14 @@ def test_per_env_defaults_fill_only_the_flags_not_given_and_help_prints_them(cap
         assert all(getattr(cfg, k) == v for k, v in kv.items()), env
         key = next(iter(kv))
         other = {float: 3.5, int: 3, str: "mode"}[type(kv[key])]
-        assert getattr(dl.parse_config(["--env", env, f"--{key}", str(other)]), key) == other  # the flag wins
+        assert getattr(dl.parse_config(["--env", env, f"--{dl.flag(key)}", str(other)]), key) == other  # the flag wins
     cfg = dl.parse_config(["--env", "Acrobot-v1"])  # no entry: the dataclass defaults
     assert cfg.train_ratio == dl.Config.train_ratio and cfg.imag_cont == dl.Config.imag_cont
     with pytest.raises(SystemExit):
         dl.parse_config(["--help"])
     help_text = " ".join(capsys.readouterr().out.split())
     for env, (kv, why) in dl.ENV_DEFAULTS.items():
-        assert " ".join(f"--{k} {v}" for k, v in kv.items()) in help_text
+        assert " ".join(f"--{dl.flag(k)} {v}" for k, v in kv.items()) in help_text
         assert " ".join(why.split()) in help_text
         for k, v in kv.items():
             assert f"{env}: {v}" in help_text  # in the flag's own help line too
