@@ -34,22 +34,23 @@ METHODS = ("gamma", "delta", "rnd", "disagreement", "adversarial", "random")
 
 @dataclass
 class Config(gp.Config):
-    method: str = arg("rnd", "curiosity signal", choices=METHODS)
+    method: str = arg("rnd", "the curiosity signal (Section 6): γ-Progress (gamma), δ-Progress (delta, Eq. 3), RND, "
+                             "Disagreement (Eq. 9), Adversarial (Eq. 8) or random gaze", choices=METHODS)
     delta: int = arg(1, "δ-Progress: θ_old is the world model δ updates ago (Eq. 3; the paper uses 1..3)")
     ensemble: int = arg(3, "Disagreement: N world models (the paper's best, N = 3)")
-    rnd_dim: int = arg(64, "RND: output width of the random target network")
     out: str = arg("runs/baselines", "parent folder of the run folder")
 
 
 # -- curiosity signals ---------------------------------------------------------------------------------
-# Each: reward(x, a) -> (B,) for windows x (B, W, D), a (B, W - 1); update(x, a, wm_loss) after every
-# world-model update on the batch b_j; trains_controller; state_dict / load_state_dict for checkpoints.
+# Each is a gp.Signal: reward(x, a) -> (B,) for fresh windows x (B, W, D), a (B, W - 1); score(x, a), the same
+# without side effects; before_update() / update(x, a) around every world-model step on the batch b_j;
+# trains_controller; rescores_replay; state_dict / load_state_dict for checkpoints.
 
 
 class DeltaProgress(gp.GammaProgress):
     """δ-Progress (Eq. 3; Achiam & Sastry 2017, Graves et al. 2017): θ_new = θ_k, θ_old = θ_{k-δ}, the
-    world model δ updates ago; reward L(θ_old) - L(θ_new). Keeps exactly δ snapshots θ_{k-δ}..θ_{k-1}
-    (memory O(δ), the limitation Section 4 names)."""
+    world model δ updates ago; reward L(θ_old) - L(θ_new), per window or per group as γ-Progress's
+    (group_rate). Keeps exactly δ snapshots θ_{k-δ}..θ_{k-1} (memory O(δ), the limitation Section 4 names)."""
 
     def __init__(self, world_model, delta=1, ce_weight=1.0, group_rate=0.01):
         super().__init__(world_model, gamma=0.0, ce_weight=ce_weight, group_rate=group_rate)  # as γ-Progress
@@ -60,7 +61,7 @@ class DeltaProgress(gp.GammaProgress):
         self.snapshots.append({k: v.clone() for k, v in self.theta_new.state_dict().items()})  # θ_{k-1}
 
     @torch.no_grad()
-    def update(self, x, a, wm_loss):
+    def update(self, x, a):
         self.theta_old.load_state_dict(self.snapshots[0])  # θ_{k-δ} (θ_0 until δ updates have happened)
 
     def state_dict(self):
@@ -71,37 +72,27 @@ class DeltaProgress(gp.GammaProgress):
         self.snapshots = deque(state["snapshots"], maxlen=self.delta)
 
 
-class Adversarial:
+class Adversarial(gp.Signal):
     """Adversarial curiosity (Eq. 8; Stadie et al. 2015, Pathak et al. 2017): reward = the current world
     model's ℓ2 prediction loss on the latest window (Section 6), i.e. L(θ_new)'s masked position error
-    Σ_t' Σ_i m_t',i ||ĉ_t',i - c_t',i||², without the mask cross-entropy. x (B, W, D), a (B, W - 1) -> (B,)."""
-
-    trains_controller = True
+    Σ_t' Σ_i m_t',i ||ĉ_t',i - c_t',i||², without the mask cross-entropy. world_model: θ_new (its
+    loss(x, a, ce_weight) -> (K, B)); x (B, W, D), a (B, W - 1) -> (B,)."""
 
     def __init__(self, world_model):
         self.theta_new = world_model
 
     @torch.no_grad()
-    def reward(self, x, a):
+    def score(self, x, a):
         return self.theta_new.loss(x, a, ce_weight=0.0).sum(0)  # Section 6: "the ℓ2 prediction loss"
 
-    def update(self, x, a, wm_loss):
-        pass
 
-    def state_dict(self):
-        return {}
-
-    def load_state_dict(self, state):
-        pass
-
-
-class RandomGaze(Adversarial):
+class RandomGaze(gp.Signal):
     """Random: uniform actions among the 9 rotations; the controller is never trained (the loop skips
     its updates); the reward is 0 (nothing reads it)."""
 
     trains_controller = False
 
-    def reward(self, x, a):
+    def score(self, x, a):
         return x.new_zeros(len(x))
 
 
@@ -119,14 +110,13 @@ class RunningMeanStd:
         self.count = total
 
 
-class RND:
+class RND(gp.Signal):
     """Random Network Distillation (Burda et al. 2018): a frozen random target f and a trained
     predictor g on the (running-normalised, clipped to ±5) latest observation; reward ||g(x) - f(x)||².
     Burda et al. divide it by the running std of the discounted intrinsic return; here the training loop's
     RewardScale divides it by its running RMS, as it does every other signal, so it is normalised once and
-    the same way as the methods it is compared with. reward(x, a): x (B, W, D) -> (B,)."""
-
-    trains_controller = True
+    the same way as the methods it is compared with. obs_dim: D; out_dim: f's and g's output width.
+    reward(x, a) (updates the observation statistics) and score(x, a): x (B, W, D) -> (B,)."""
 
     def __init__(self, obs_dim, out_dim=64, lr=1e-4, seed=0, device="cpu"):
         g = torch.Generator().manual_seed(seed + 1)
@@ -137,7 +127,7 @@ class RND:
                 p.copy_(torch.randn(p.shape, generator=g) / np.sqrt(p.shape[-1]))
         self.target.requires_grad_(False).to(device)
         self.predictor.to(device)
-        self.opt = gp.adam(self.predictor.parameters(), lr)
+        self.opt = torch.optim.Adam(self.predictor.parameters(), lr=lr, fused=True)
         self.obs_rms = RunningMeanStd(obs_dim)
 
     def _norm(self, obs):  # (B, D)
@@ -152,11 +142,14 @@ class RND:
 
     @torch.no_grad()
     def reward(self, x, a):
-        obs = x[:, -1]  # the observation each window ends with
-        self.obs_rms.update(obs.cpu().numpy())
-        return self.error(obs)  # raw: RewardScale is its only normalisation
+        self.obs_rms.update(x[:, -1].cpu().numpy())  # the observation each window ends with
+        return self.score(x, a)  # raw: RewardScale is its only normalisation
 
-    def update(self, x, a, wm_loss):
+    @torch.no_grad()
+    def score(self, x, a):
+        return self.error(x[:, -1])
+
+    def update(self, x, a):
         loss = self.error(x[:, -1]).mean()
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -172,28 +165,27 @@ class RND:
         vars(self.obs_rms).update(s["obs_rms"])
 
 
-class Disagreement:
+class Disagreement(gp.Signal):
     """Disagreement (Pathak et al. 2019, Eq. 9): N world models trained on bootstrapped resamples of
     each batch; reward = variance across members of the outputs that the world-model loss L scores: the
     positions of the agents in view (m = 1) and the mask probabilities of all real agents, summed over
-    the output window, agents and components. x (B, W, D), a (B, W - 1) -> (B,)."""
-
-    trains_controller = True
+    the output window, agents and components. make_model() -> a fresh world model (forward, targets,
+    loss, slot_valid as gp.ComponentWorldModel's). x (B, W, D), a (B, W - 1) -> (B,)."""
 
     def __init__(self, make_model, n=3, lr=1e-3, seed=0, device="cpu"):
         self.members = [make_model().to(device) for _ in range(n)]  # independent initialisations
-        self.opts = [gp.adam(m.parameters(), lr) for m in self.members]
+        self.opts = [torch.optim.Adam(m.parameters(), lr=lr, fused=True) for m in self.members]
         self.gen = torch.Generator().manual_seed(seed + 2)  # bootstrap draws on the CPU, the same on any device
 
     @torch.no_grad()
-    def reward(self, x, a):
+    def score(self, x, a):
         pos, logit = zip(*(member(x, a) for member in self.members))  # N x (K, B, τ_out, S, 2), N x (K, B, τ_out, S)
         _, m = self.members[0].targets(x)  # (K, B, τ_out, S): L scores an agent's position only where m = 1
         var_pos = torch.stack(pos).var(0, unbiased=False).sum(-1) * m  # Eq. 9 on the scored positions
         var_mask = torch.sigmoid(torch.stack(logit)).var(0, unbiased=False)
         return ((var_pos + var_mask) * self.members[0].slot_valid[:, None, None]).sum((0, 2, 3))  # (B,)
 
-    def update(self, x, a, wm_loss):
+    def update(self, x, a):
         for m, opt in zip(self.members, self.opts):
             idx = torch.randint(len(x), (len(x),), generator=self.gen)  # bootstrap
             loss = m.loss(x[idx], a[idx]).sum(0).mean()
@@ -220,11 +212,11 @@ def make_signal(world_model, cfg):
     if cfg.method == "adversarial":
         return Adversarial(world_model)
     if cfg.method == "random":
-        return RandomGaze(world_model)
+        return RandomGaze()
     device = world_model.slot_valid.device  # every signal lives where θ_new does
     if cfg.method == "rnd":
-        return RND(envs.OBS_DIM, cfg.rnd_dim, seed=cfg.seed, device=device)
-    return Disagreement(lambda: gp.ComponentWorldModel(*world_model.init_args), cfg.ensemble, cfg.wm_lr, cfg.seed,
+        return RND(envs.OBS_DIM, seed=cfg.seed, device=device)
+    return Disagreement(lambda: gp.ComponentWorldModel(**world_model.init_args), cfg.ensemble, cfg.wm_lr, cfg.seed,
                         device)
 
 
@@ -239,7 +231,7 @@ def run_one(cfg):
                     method=cfg.method)
 
 
-# -- the comparison sweep (Section 6) -----------------------------------------------------------------
+# -- the comparison sweep (Section 6): methods x worlds x behaviours x seeds, run in parallel (ours) ------
 
 SWEEP_PRESETS = {  # quick: 2 animate behaviours, deterministic, 3 seeds, reduced steps; full: the paper's 8 behaviours
     # (4 animate x deterministic/stochastic, Table 2's denominators) at laptop scale; paper: its 10 seeds and steps
@@ -272,6 +264,8 @@ def _done(cfg):
 
 # config.json fields that do not change a run's numbers (out: a sweep folder moved elsewhere holds the same runs)
 IGNORED_FIELDS = ("quiet", "resume", "out")
+# fields that config.json files written before their removal hold, with the value the code now always uses
+REMOVED_FIELDS = {"gamma_fast": 0.0, "credit_frames": "shown", "rnd_dim": 64}
 SWEEP_AXES = ("method", "world", "animate", "stochastic", "seed", "steps", "out", "name")  # not for --set
 
 
@@ -281,44 +275,19 @@ def stale_runs(configs):
     as its default (new fields default to the old behaviour). Returns a list of (run folder, first
     differing field)."""
     stale = []
-    defaults = json.loads(json.dumps(dataclasses.asdict(type(configs[0])()))) if configs else {}
+    defaults = {**REMOVED_FIELDS, **json.loads(json.dumps(dataclasses.asdict(type(configs[0])())))} if configs else {}
     for c in configs:
         path = os.path.join(run_dir(c), "config.json")
         if not os.path.exists(path):
             continue
         with open(path) as f:
             have = {**defaults, **json.load(f)}
-        want = json.loads(json.dumps({**dataclasses.asdict(dataclasses.replace(c, out=os.path.join(c.out, c.method))),
-                                      "method": c.method}))
+        want = json.loads(json.dumps({**REMOVED_FIELDS, **dataclasses.asdict(dataclasses.replace(
+            c, out=os.path.join(c.out, c.method))), "method": c.method}))
         diff = [k for k in sorted(set(want) | set(have)) if k not in IGNORED_FIELDS and want.get(k) != have.get(k)]
         if diff:
             stale.append((run_dir(c), diff[0]))
     return stale
-
-
-def parse_sets(pairs, config_cls=Config):
-    """--set KEY=VALUE ... -> {field: value}, converted to the Config field's type; ValueError if not a field."""
-    fields = {f.name: f for f in dataclasses.fields(config_cls)}
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        key = key.strip().replace("-", "_")
-        if key in SWEEP_AXES:
-            raise ValueError(f"--set {pair!r}: {key} is set by the sweep itself (its own flag)")
-        if not sep or key not in fields:
-            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY a Config field "
-                             f"(e.g. group_rate=0, reward_norm=0; see python gamma_progress.py --help)")
-        kind = type(fields[key].default)
-        if kind is bool:
-            if value.lower() not in ("true", "false", "1", "0"):
-                raise ValueError(f"--set {pair!r}: {key} takes true or false")
-            out[key] = value.lower() in ("true", "1")
-        else:
-            try:
-                out[key] = kind(value)
-            except ValueError:
-                raise ValueError(f"--set {pair!r}: {key} takes a {kind.__name__}") from None
-    return out
 
 
 def _run_quietly(cfg):
@@ -424,6 +393,9 @@ def load_results(configs):
                             curve=([int(r["step"]) for r in rows], [float(r[f"val_{c.animate}"]) for r in rows]),
                             seen=seen))
     return results
+
+
+# -- Tables 1-2 and Figures 3-4 (Section 6) -----------------------------------------------------------
 
 
 def quadrant_counts(seen):
@@ -821,15 +793,6 @@ def plot_figure5bc(bc, path):
     plt.close(fig)
 
 
-def require_fresh(parser, configs):
-    """Stop with the stale run folders named, before any run is started or aggregated."""
-    stale = stale_runs(configs)
-    if stale:
-        names = "; ".join(f"{d} ({k})" for d, k in stale[:3]) + (f" and {len(stale) - 3} more" if len(stale) > 3 else "")
-        parser.error(f"{len(stale)} run folder(s) hold a run of another config: {names}. Delete them or use "
-                     f"another --out.")
-
-
 # -- the ablation ladder: from Algorithm 1 as printed to our defaults -----------------------------------
 
 # Each row adds one departure to the row above; the last row is gamma_progress's default Config.
@@ -868,31 +831,41 @@ def ladder_markdown(rows_results, behaviors):
     return "\n".join(lines) + "\n"
 
 
-def ladder_main(argv):
-    p = argparse.ArgumentParser(prog="python baselines.py ladder", description="The ablation ladder: γ-Progress "
-                                "from Algorithm 1 as printed to the defaults, one departure per row, Random beside "
-                                "it (Mixture world); writes ladder.md in --out.")
-    p.add_argument("--behaviors", nargs="+", choices=envs.ANIMATE, default=["chasing", "mimicry"],
-                   help="animate behaviours (deterministic)")
-    p.add_argument("--seeds", type=int, default=6, help="seeds 0..N-1 per row and behaviour")
-    p.add_argument("--steps", type=int, default=gp.Config.steps, help="env steps per run")
-    p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
-    p.add_argument("--out", default="runs/baselines/ladder", help="ladder folder")
-    p.add_argument("--no-run", action="store_true", help="only aggregate the runs that have finished")
-    args = p.parse_args(argv)
-    if args.seeds < 1 or args.steps < 1 or args.workers < 1:
-        p.error("--seeds, --steps and --workers must be >= 1")
-    rows = ladder_configs(args.out, args.behaviors, args.seeds, args.steps)
-    configs = [c for _, cs in rows for c in cs]
-    require_fresh(p, configs)
-    if not args.no_run:
-        run_sweep(configs, args.workers)
-    md = ladder_markdown([(label, load_results(cs)) for label, cs in rows], args.behaviors)
-    with open(os.path.join(args.out, "ladder.md"), "w") as f:
-        f.write(md)
-    print(md)
-    print(f"wrote {args.out}/ladder.md")
-    return md
+# -- command line: one run, compare, ladder ----------------------------------------------------------
+
+
+def require_fresh(parser, configs):
+    """Stop with the stale run folders named, before any run is started or aggregated."""
+    stale = stale_runs(configs)
+    if stale:
+        names = "; ".join(f"{d} ({k})" for d, k in stale[:3]) + (f" and {len(stale) - 3} more" if len(stale) > 3 else "")
+        parser.error(f"{len(stale)} run folder(s) hold a run of another config: {names}. Delete them or use "
+                     f"another --out.")
+
+
+def parse_sets(pairs, config_cls=Config):
+    """--set KEY=VALUE ... -> {field: value}, converted to the Config field's type; ValueError if not a field."""
+    fields = {f.name: f for f in dataclasses.fields(config_cls)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        key = key.strip().replace("-", "_")
+        if key in SWEEP_AXES:
+            raise ValueError(f"--set {pair!r}: {key} is set by the sweep itself (its own flag)")
+        if not sep or key not in fields:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY a Config field "
+                             f"(e.g. group-rate=0, reward-norm=0; see python gamma_progress.py --help)")
+        kind = type(fields[key].default)
+        if kind is bool:
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"--set {pair!r}: {key} takes true or false")
+            out[key] = value.lower() in ("true", "1")
+        else:
+            try:
+                out[key] = kind(value)
+            except ValueError:
+                raise ValueError(f"--set {pair!r}: {key} takes a {kind.__name__}") from None
+    return out
 
 
 def compare_parser():
@@ -920,7 +893,8 @@ def compare_parser():
                    "full and paper)")
     p.add_argument("--no-run", action="store_true", help="only aggregate the runs that have finished")
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
-                   help="Config fields for every run of the sweep, e.g. --set update_every=1 reward_norm=0")
+                   help="Config fields for every run of the sweep (their flags' names without --), e.g. "
+                        "--set update-every=1 reward-norm=0")
     return p
 
 
@@ -970,7 +944,32 @@ def compare_main(argv):
     print(f"wrote {out}/tables.md, figure3.png, figure4.png" + (", figure5a.png" if human else ""))
 
 
-# -- main ----------------------------------------------------------------------------------------------
+def ladder_main(argv):
+    p = argparse.ArgumentParser(prog="python baselines.py ladder", description="The ablation ladder: γ-Progress "
+                                "from Algorithm 1 as printed to the defaults, one departure per row, Random beside "
+                                "it (Mixture world); writes ladder.md in --out.")
+    p.add_argument("--behaviors", nargs="+", choices=envs.ANIMATE, default=["chasing", "mimicry"],
+                   help="animate behaviours (deterministic)")
+    p.add_argument("--seeds", type=int, default=6, help="seeds 0..N-1 per row and behaviour")
+    p.add_argument("--steps", type=int, default=gp.Config.steps, help="env steps per run")
+    p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    p.add_argument("--out", default="runs/baselines/ladder", help="ladder folder")
+    p.add_argument("--no-run", action="store_true", help="only aggregate the runs that have finished")
+    args = p.parse_args(argv)
+    if args.seeds < 1 or args.steps < 1 or args.workers < 1:
+        p.error("--seeds, --steps and --workers must be >= 1")
+    rows = ladder_configs(args.out, args.behaviors, args.seeds, args.steps)
+    configs = [c for _, cs in rows for c in cs]
+    require_fresh(p, configs)
+    if not args.no_run:
+        run_sweep(configs, args.workers)
+    md = ladder_markdown([(label, load_results(cs)) for label, cs in rows], args.behaviors)
+    with open(os.path.join(args.out, "ladder.md"), "w") as f:
+        f.write(md)
+    print(md)
+    print(f"wrote {args.out}/ladder.md")
+    return md
+
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["compare"]:

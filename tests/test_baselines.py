@@ -1,5 +1,6 @@
 """Curiosity baselines on hand-made cases, the sweep (presets, runs, skipping, files), Tables 1-2 and Figure 5a
 aggregation; benchmarks (-m bench) for γ-Progress against random gaze and for its speed."""
+import copy
 import csv
 import dataclasses
 import json
@@ -20,7 +21,7 @@ import gamma_progress as gp
 def model(seed=0, hidden=16):
     torch.manual_seed(seed)
     env = envs.PlayroomEnv()
-    return gp.ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, 4, 2, hidden)
+    return gp.world_model(env, dataclasses.replace(gp.Config(), hidden=hidden))
 
 
 def batch(n=8, seed=0):
@@ -38,7 +39,7 @@ def seen_batch(n=8, seed=0):
 
 def test_adversarial_reward_is_the_masked_l2_position_loss():
     # one component, agents 0 and 1, τ_in = τ_out = 1, positions scaled by 2; agent 1 is out of view
-    wm = gp.ComponentWorldModel([[0, 1]], n_slots=2, obs_dim=6, tau_in=1, tau_out=1, pos_scale=2.0)
+    wm = gp.ComponentWorldModel([[0, 1]], n_slots=2, obs_dim=6, tau_in=1, tau_out=1, pos_scale=2.0, n_actions=9)
     x = torch.tensor([[[0.0] * 6, [1.0, 2.0, 3.0, 4.0, 1.0, 0.0]]])  # (B=1, W=2, D): c_0, c_1, m
     pos = torch.tensor([0.5, 1.0, 9.0, 9.0]).view(1, 1, 1, 2, 2)  # (K, B, τ_out, S, 2) predicted
     logit = torch.tensor([-3.0, 3.0]).view(1, 1, 1, 2)  # wrong masks: L's cross-entropy would add ~6
@@ -86,7 +87,7 @@ def test_rnd_reward_falls_for_a_state_seen_many_times():
     with torch.no_grad():
         e0 = rnd.error(familiar[:1, -1]).item()
     for _ in range(200):
-        rnd.update(familiar, a, None)
+        rnd.update(familiar, a)
     with torch.no_grad():
         e1, novel = rnd.error(familiar[:1, -1]).item(), rnd.error(x[1:, -1]).mean().item()
     assert e1 < 0.2 * e0 and novel > 3 * e1
@@ -135,7 +136,7 @@ def test_delta_progress_uses_the_model_delta_updates_ago():
             sig.before_update()
             loss = wm.loss(x, a).sum(0).mean()
             opt.zero_grad(), loss.backward(), opt.step()
-            sig.update(x, a, None)
+            sig.update(x, a)
             assert len(sig.snapshots) == min(k + 1, delta)  # never more than δ snapshots
             want = history[max(k + 1 - delta, 0)]  # θ_{k+1-δ}
             for n, v in sig.theta_old.state_dict().items():
@@ -170,7 +171,7 @@ def test_every_signal_lives_on_the_runs_device(method):
     if method == "delta":
         sig.before_update()  # a snapshot of θ_{k-1}
     held = list(held_tensors(vars(sig)))
-    assert held and all(t.device.type == "meta" for t in held)
+    assert (held or method == "random") and all(t.device.type == "meta" for t in held)  # Random holds none
 
 
 def reward_update_reward(method, device):
@@ -181,14 +182,13 @@ def reward_update_reward(method, device):
     sig = bl.make_signal(wm, dataclasses.replace(bl.Config(), method=method))
     x, a = (t.to(device) for t in seen_batch())
     before = sig.reward(x, a)
-    per_sample = wm.loss(x, a)  # (K, B)
-    if hasattr(sig, "before_update"):
-        sig.before_update()
+    loss = wm.loss(x, a).sum(0).mean()
+    sig.before_update()
     opt = gp.adam(wm.parameters(), 1e-2)
     opt.zero_grad(set_to_none=True)
-    per_sample.sum(0).mean().backward()
+    loss.backward()
     opt.step()
-    sig.update(x, a, per_sample.detach())
+    sig.update(x, a)
     after = sig.reward(x, a)
     assert before.device == after.device == x.device and before.shape == after.shape == (len(x),)
     return before.cpu(), after.cpu()
@@ -361,13 +361,19 @@ def test_set_reaches_every_runs_config_and_a_stale_run_is_not_reused(tmp_path, c
     bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "quiet=false"])
     assert "1 runs done, 0 to go" in capsys.readouterr().out  # the same config: reused
     path = tmp_path / "random" / "mixture_chasing_s0" / "config.json"
-    older = {k: v for k, v in json.load(open(path)).items() if k != "credit_frames"}  # a run from before a field
-    path.write_text(json.dumps(older))
+    stored = json.load(open(path))
+    older = {k: v for k, v in stored.items() if k != "q_nstep"}  # a run from before a field
+    path.write_text(json.dumps({**older, "gamma_fast": 0.0, "credit_frames": "shown"}))  # and after fields since removed
     bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
     assert "1 runs done, 0 to go" in capsys.readouterr().out  # the missing field reads as its default
     with pytest.raises(SystemExit):  # ... so it differs from any other value
-        bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "credit_frames=gazed"])
-    assert "(credit_frames)" in capsys.readouterr().err
+        bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005", "q_nstep=2"])
+    assert "(q_nstep)" in capsys.readouterr().err
+    path.write_text(json.dumps({**stored, "gamma_fast": 0.5}))  # a removed field away from what the code now does
+    with pytest.raises(SystemExit):
+        bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
+    assert "(gamma_fast)" in capsys.readouterr().err
+    path.write_text(json.dumps(stored))
     shutil.copytree(tmp_path / "random", tmp_path / "moved" / "random")  # a sweep folder moved elsewhere
     bl.compare_main(argv[:-1] + [str(tmp_path / "moved"), "--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
     assert "1 runs done, 0 to go" in capsys.readouterr().out  # is still the same runs
@@ -383,6 +389,11 @@ def test_no_run_with_nothing_finished_is_a_clear_error(tmp_path, capsys):
 def test_set_rejects_unknown_fields_and_bad_values(bad):
     with pytest.raises(ValueError, match="--set"):
         bl.parse_sets(bad)
+
+
+def test_set_takes_the_flags_spelling_or_the_field_name():
+    assert bl.parse_sets(["update-every=2", "reward_norm=0", "absolute-pos=true"]) == dict(
+        update_every=2, reward_norm=0.0, absolute_pos=True)
 
 
 def test_ladder_adds_one_departure_per_row_and_ends_at_the_defaults(tmp_path):
@@ -522,3 +533,27 @@ def test_bench_gamma_progress_speed(tmp_path):
     summary = gp.train(dataclasses.replace(gp.Config(), quiet=True, out=str(tmp_path), name="speed"))
     print(f"{summary['steps_per_s']:.1f} env steps/s ({summary['steps_per_cpu_s']:.1f} per CPU-second)")
     assert summary["steps_per_s"] >= 250
+
+
+def same(a, b):
+    """Nested state (dicts, lists, tensors, arrays, numbers) equal everywhere."""
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(u, v) for u, v in zip(a, b))
+    if isinstance(a, torch.Tensor):
+        return torch.equal(a, b)
+    return np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("method", bl.METHODS)
+def test_score_of_replayed_windows_has_no_side_effects(method):
+    """Every signal's score(x, a) leaves its state as it was and repeats itself; reward(x, a) may move running
+    statistics (RND's observation normalisation, γ/δ-Progress's per-group ρ)."""
+    sig = bl.make_signal(model(), dataclasses.replace(bl.Config(), method=method))
+    x, a = seen_batch()
+    sig.reward(x, a)
+    before = copy.deepcopy(sig.state_dict())
+    first = sig.score(x, a)
+    assert first.shape == (len(x),) and torch.equal(sig.score(x, a), first)
+    assert same(sig.state_dict(), before)
