@@ -520,6 +520,7 @@ def cartpole_batch(B=4, T=8):
             "is_terminal": (torch.rand(B, T) < 0.1).float()}
 
 
+@pytest.mark.slow  # torch.compile from a cold cache takes 2-3 minutes on 2 cores: run it with -m slow
 @pytest.mark.skipif(not any(shutil.which(c) for c in ("g++", "clang++", "c++")), reason="needs a C++ compiler")
 def test_compiled_update_matches_eager():
     """--compile computes the eager update: same random draws (fallback_random), so after two updates the

@@ -1,13 +1,18 @@
 """The README stays a guide: short enough to read, every flag its commands use exists, no path
 outside the repository. Each check is a small function on text, tested on the real files and on a
 hand-made bad case, so that it can fail."""
+import contextlib
 import functools
+import io
 import os
 import re
+import runpy
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from unittest import mock
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
@@ -76,20 +81,23 @@ def script_calls(snippet, root=ROOT):
 
 @functools.lru_cache(maxsize=None)
 def help_text(script, sub=None):
-    """`python <script> [sub] --help`, run once per (script, sub) for the whole session."""
-    cmd = [sys.executable, script] + ([sub] if sub else []) + ["--help"]
-    env = dict(os.environ, COLUMNS="200", OMP_NUM_THREADS="1")
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
-    assert r.returncode == 0, f"{' '.join(cmd[1:])} failed (rc {r.returncode}):\n{r.stderr[-2000:]}"
-    return r.stdout
+    """`python <script> [sub] --help`'s output, run once per (script, sub) in this process (its imports
+    are loaded already, so this costs no torch start-up per script)."""
+    argv, out = sys.argv, io.StringIO()
+    sys.argv = [script] + ([sub] if sub else []) + ["--help"]
+    try:
+        with mock.patch.dict(os.environ, COLUMNS="200"), contextlib.redirect_stdout(out):
+            with pytest.raises(SystemExit) as e:
+                runpy.run_path(str(ROOT / script), run_name="__main__")
+    finally:
+        sys.argv = argv
+    assert e.value.code in (0, None), f"{script} {sub or ''} --help exited with {e.value.code}"
+    return out.getvalue()
 
 
 def unknown_flags(text, helper=help_text):
     """'script [sub] --flag' for every flag of a README command that the script's help lacks."""
     calls = [c for s in command_snippets(text) for c in script_calls(s)]
-    with ThreadPoolExecutor(max_workers=4) as pool:  # warm the cache in parallel: torch imports are slow
-        list(pool.map(lambda key: helper(*key), sorted({(script, sub) for script, sub, _ in calls},
-                                                       key=lambda k: (k[0], k[1] or ""))))
     missing = []
     for script, sub, flags in calls:
         h = helper(script, sub)
