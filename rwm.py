@@ -100,7 +100,8 @@ class Config:
     name: str = _arg("", "run folder name (default: <task>_<chooser>_s<seed>; learned low level: "
                      "<task>_<chooser>_learnedlow_s<seed>)")
     gif: bool = _arg(False, "also stitch the graph figures into graph.gif")
-    resume: bool = _arg(False, "continue the run in the run folder from its checkpoint.pt")
+    resume: bool = _arg(False, "continue the run in the run folder from its checkpoint.pt (a larger --steps "
+                        "goes on with a new episode where the budget cut the last one)")
     quiet: bool = _arg(False, "no progress bar")
     fig_every: int = _arg(100, "high-level steps between figures of the embodied graph G^t, "
                           "graph_XXXXX.png (0: none)")
@@ -1634,7 +1635,7 @@ def train(cfg):
             agent.reset(env.unwrapped, obs)
             hls.new_episode()
             ret, done, losses = 0.0, False, []
-            while not done:
+            while not done and n["env_step"] < cfg.steps:  # the budget is exact: it may cut the last episode
                 for rec in agent.steps(obs):  # each macro-action chosen now is a high-level step t:
                     hls.add(graph_obs(rec["graph"], rec["macros"], rec["valid"], rec["metrics"]))  # x_t, a_{t-1}, r_t
                     hls.prev = hl_action(rec["macros"].attrs[rec["slot"]])                        # a_t

@@ -443,3 +443,13 @@ def test_learned_high_level_world_model_improves_on_real_episodes(tmp_path):
               "--name", "slow", "--fig-every", "0", "--quiet"])
     rows = [r for r in rows_of(os.path.join(str(tmp_path), "slow", "metrics.csv")) if r["wm"]]
     assert len(rows) >= 3 and float(rows[-1]["wm"]) < 0.7 * float(rows[0]["wm"])
+
+
+def test_training_stops_at_exactly_the_asked_env_steps(tmp_path):
+    """The budget is exact (as dreamer_lite's): a run of 90 steps with 60-step episodes cuts its second
+    episode at step 90, and its evaluation says it trained 90 steps."""
+    rwm.main(["--steps", "90", "--out", str(tmp_path), "--name", "cut"] + TINY + ["--fig-every", "0"])
+    rows = rows_of(os.path.join(tmp_path, "cut", "metrics.csv"))
+    assert int(rows[-1]["env_step"]) == 90 and int(rows[-1]["length"]) < 60  # the last episode was cut
+    ev = json.load(open(os.path.join(tmp_path, "cut", "eval.json")))
+    assert ev["trained_steps"] == 90
