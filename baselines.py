@@ -313,10 +313,11 @@ def run_sweep(configs, workers=1, ray_address=None):
             pass
 
 
-# Ray: the code reaches the workers through the runtime environment (this folder, without run outputs),
-# and each task sends its run folder back, so workers need no disk shared with the driver.
+# Ray: the code reaches the workers through the runtime environment (a folder holding only the scripts a
+# run imports and requirements.txt, whatever else lies in the clone: a venv, run outputs), and each task
+# sends its run folder back, so workers need no disk shared with the driver.
 REPO = os.path.dirname(os.path.abspath(__file__))
-RAY_EXCLUDES = ["runs/", ".git/", "assets/", "docs/", "__pycache__/", ".pytest_cache/", ".venv/"]
+RAY_CODE = ("envs.py", "gamma_progress.py", "baselines.py", "requirements.txt")
 
 
 def run_remote(cfg):
@@ -354,10 +355,15 @@ def write_returned_run(cfg, files):
 def run_sweep_ray(todo, workers, address):
     """The sweep as Ray tasks (one CPU each, at most `workers` in flight) on a local instance (address '')
     or the cluster at `address`. Returns the workers' working directories."""
+    import shutil
+    import tempfile
     import ray
     from tqdm import tqdm
-    ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False,
-             runtime_env={"working_dir": REPO, "excludes": RAY_EXCLUDES})
+    with tempfile.TemporaryDirectory() as code:  # ray.init packs and uploads it
+        for name in RAY_CODE:
+            shutil.copy(os.path.join(REPO, name), code)
+        ray.init(address=address or None, ignore_reinit_error=True, log_to_driver=False,
+                 runtime_env={"working_dir": code})
     task, cwds = ray.remote(num_cpus=1)(run_remote), set()
     try:
         queue, running = list(todo), {}

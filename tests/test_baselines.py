@@ -482,6 +482,13 @@ def test_ray_sweep_on_a_real_local_instance_sends_runs_back_to_the_driver(tmp_pa
     environment and run in a folder of their own (not the driver's, not this checkout), the driver writes
     the run folders, and the tables equal those of the process pool."""
     monkeypatch.chdir(tmp_path)  # the driver's working directory is neither the repo nor the workers'
+    clone = tmp_path / "clone"  # a clone with a virtual environment inside, under a name nothing ignores
+    (clone / "env").mkdir(parents=True)
+    for name in bl.RAY_CODE:
+        shutil.copy(os.path.join(bl.REPO, name), clone)
+    with open(clone / "env" / "torch.bin", "wb") as f:
+        f.truncate(600 * 2 ** 20)  # 600 MiB (sparse): above Ray's 512 MiB package limit if it were shipped
+    monkeypatch.setattr(bl, "REPO", str(clone))
     argv = ["--methods", "random", "adversarial", "--worlds", "mixture", "--animates", "chasing", "--seeds", "1",
             "--steps", "300", "--eval-every", "100", "--workers", "2"]
     bl.compare_main(argv + ["--out", str(tmp_path / "pool")])
