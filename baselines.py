@@ -564,63 +564,58 @@ def plot_sweep(results, sweep_dir):
         plt.close(fig)
 
 
-# -- Figure 5a: attention by behaviour class beside human gaze (Section 7) --------------------------------
+# -- Figure 5a: attention by behaviour class (Section 7) --------------------------------------------------
+# The paper's Figure 5a is a pilot study of twelve people's gaze; its text gives no shares, only "In aggregate,
+# gaze is similar to γ-Progress attention." So there is no human bar here: Figure 5a is our methods' shares.
 
-# Figure 5a's pilot study (Section 7: twelve adults' gaze on static, periodic, animate and noise robots), shares as
-# given by De Freitas et al. (J. Vision); the paper's text prints neither the shares nor that reference.
-HUMAN_SHARES = {"animate": 0.55, "noise": 0.24, "periodic": 0.14, "static": 0.07}
+CLASSES = ("animate", "noise", "periodic", "static")
 
 
 def class_shares(seen, world="mixture"):
-    """Share of each behaviour class (HUMAN_SHARES' keys) among the steps with a behaviour in view, so the
-    shares sum to 1 as gaze fixations do. seen (T,) visible quadrant per step (-1: none) -> {class: share}."""
+    """Share of each behaviour class (CLASSES) among the steps with a behaviour in view, so the shares sum to
+    1 as gaze fixations do. seen (T,) visible quadrant per step (-1: none) -> {class: share}."""
     counts = quadrant_counts(seen)  # (4,)
     cls = np.array(["animate" if b == "{animate}" else b for b in envs.WORLDS[world]])  # (4,) class of quadrant k
-    return {c: float(counts[cls == c].sum() / max(counts.sum(), 1)) for c in HUMAN_SHARES}
-
-
-def total_variation(p, q):
-    """TV(p, q) = ½ Σ_c |p_c - q_c| over the classes of HUMAN_SHARES; p, q {class: share}."""
-    return 0.5 * sum(abs(p[c] - q[c]) for c in HUMAN_SHARES)
+    return {c: float(counts[cls == c].sum() / max(counts.sum(), 1)) for c in CLASSES}
 
 
 def figure5a(results):
-    """Per method: mean class_shares over its Mixture-world runs (behaviours x variants x seeds) and the
-    total-variation distance of that mean to HUMAN_SHARES. -> {method: (shares, tv)}."""
+    """Per method: mean and s.e. of class_shares over its Mixture-world runs (behaviours x variants x seeds).
+    -> {method: {class: (mean, se)}}."""
     out = {}
     for m in dict.fromkeys(r["method"] for r in results):
         runs = [class_shares(r["seen"]) for r in _group(results, world="mixture", method=m)]
         if runs:
-            shares = {c: float(np.mean([s[c] for s in runs])) for c in HUMAN_SHARES}
-            out[m] = (shares, total_variation(shares, HUMAN_SHARES))
+            out[m] = {c: (float(np.mean([s[c] for s in runs])),
+                          float(np.std([s[c] for s in runs], ddof=1) / np.sqrt(len(runs))) if len(runs) > 1 else 0.0)
+                      for c in CLASSES}
     return out
 
 
 def figure5a_markdown(rows):
-    """figure5a's rows as a Markdown table, the human shares first."""
-    head = "| " + " | ".join(HUMAN_SHARES) + " |"
-    lines = ["Figure 5a: attention share by behaviour class, Mixture world (of the steps with a behaviour in view), "
-             "beside human gaze (Section 7's pilot study)", "", "| method " + head + " TV distance to human |",
-             "|---" * (len(HUMAN_SHARES) + 2) + "|",
-             "| human | " + " | ".join(f"{v:.3f}" for v in HUMAN_SHARES.values()) + " | 0 |"]
-    for m, (shares, tv) in rows.items():
-        lines.append(f"| {m} | " + " | ".join(f"{shares[c]:.3f}" for c in HUMAN_SHARES) + f" | {tv:.3f} |")
+    """figure5a's rows as a Markdown table, mean (s.e.) per class."""
+    lines = ["Figure 5a: attention share by behaviour class, Mixture world (of the steps with a behaviour in view; "
+             "mean (s.e.) over runs). The paper shows human gaze here and says only that in aggregate it is "
+             "similar to γ-Progress attention; it gives no shares.", "",
+             "| method | " + " | ".join(CLASSES) + " |", "|---" * (len(CLASSES) + 1) + "|"]
+    for m, shares in rows.items():
+        lines.append(f"| {m} | " + " | ".join(f"{shares[c][0]:.3f} ({shares[c][1]:.3f})" for c in CLASSES) + " |")
     return "\n".join(lines) + "\n"
 
 
 def plot_figure5a(rows, path):
-    """Figure 5a: per behaviour class, the human bar and one bar per method (TV distance in the legend)."""
+    """Figure 5a: per behaviour class one bar per method, error bars one s.e. over runs."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    bars = {"human": HUMAN_SHARES, **{f"{m} (TV {tv:.2f})": shares for m, (shares, tv) in rows.items()}}
-    width, x = 0.8 / len(bars), np.arange(len(HUMAN_SHARES))
+    width, x = 0.8 / len(rows), np.arange(len(CLASSES))
     fig, ax = plt.subplots(figsize=(8, 3.2))
-    for i, (label, shares) in enumerate(bars.items()):
-        ax.bar(x + i * width, [shares[c] for c in HUMAN_SHARES], width, label=label,
-               color="black" if label == "human" else None)
-    ax.set_xticks(x + 0.4 - width / 2, list(HUMAN_SHARES))
-    ax.set(ylabel="share of steps in view", title="Mixture world attention and human gaze (Figure 5a)")
+    for i, (m, shares) in enumerate(rows.items()):
+        ax.bar(x + i * width, [shares[c][0] for c in CLASSES], width, yerr=[shares[c][1] for c in CLASSES],
+               capsize=2, label=m)
+    ax.set_xticks(x + 0.4 - width / 2, list(CLASSES))
+    ax.set(ylabel="share of steps in view", title="Mixture world attention by behaviour class (Figure 5a; "
+                                                  "error bars: 1 s.e. over runs)")
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -934,8 +929,8 @@ def compare_main(argv):
     if not results:
         p.error(f"no finished runs under {out} to aggregate (run the sweep without --no-run first)")
     print(f"aggregating {len(results)} of {len(configs)} runs")
-    human = figure5a(results)
-    md = tables_markdown(results) + ("\n" + figure5a_markdown(human) if human else "")
+    shares = figure5a(results)
+    md = tables_markdown(results) + ("\n" + figure5a_markdown(shares) if shares else "")
     os.makedirs(out, exist_ok=True)
     bc = figure5bc(results)  # Figure 5b-c; None without 2 seeds to split by
     if bc:
@@ -944,10 +939,10 @@ def compare_main(argv):
     with open(os.path.join(out, "tables.md"), "w") as f:
         f.write(md)
     plot_sweep(results, out)
-    if human:
-        plot_figure5a(human, os.path.join(out, "figure5a.png"))
+    if shares:
+        plot_figure5a(shares, os.path.join(out, "figure5a.png"))
     print(md)
-    print(f"wrote {out}/tables.md, figure3.png, figure4.png" + (", figure5a.png" if human else ""))
+    print(f"wrote {out}/tables.md, figure3.png, figure4.png" + (", figure5a.png" if shares else ""))
 
 
 def ladder_main(argv):

@@ -297,22 +297,20 @@ def test_full_preset_is_8_behaviours_of_both_worlds_and_flags_override_it(tmp_pa
         p.parse_args(["--preset", "full", "--quick"])
 
 
-def test_class_shares_and_total_variation_on_a_hand_made_seen():
+def test_class_shares_and_figure5a_on_a_hand_made_seen():
     seen = np.array([3, 3, 3, -1, 2, 1, 0, 3, 2, -1])  # 8 steps in view: animate 4, noise 2, periodic 1, static 1
     shares = bl.class_shares(seen)
     assert shares == pytest.approx({"animate": 0.5, "noise": 0.25, "periodic": 0.125, "static": 0.125})
-    # ½ (|0.5 - 0.55| + |0.25 - 0.24| + |0.125 - 0.14| + |0.125 - 0.07|) = ½ 0.13
-    assert bl.total_variation(shares, bl.HUMAN_SHARES) == pytest.approx(0.065)
     assert bl.class_shares(np.array([0, 1, 3]), world="noise") == pytest.approx(
         {"animate": 1 / 3, "noise": 2 / 3, "periodic": 0.0, "static": 0.0})
     res = [dict(method="gamma", world="mixture", seen=seen), dict(method="gamma", world="mixture", seen=np.full(4, 3)),
            dict(method="gamma", world="noise", seen=np.full(5, 2))]  # the Noise world's run is not counted
-    shares, tv = bl.figure5a(res)["gamma"]
-    assert shares == pytest.approx({"animate": 0.75, "noise": 0.125, "periodic": 0.0625, "static": 0.0625})
-    assert tv == pytest.approx(0.5 * (0.2 + 0.115 + 0.0775 + 0.0075))
+    fig = bl.figure5a(res)["gamma"]
+    assert {c: m for c, (m, _) in fig.items()} == pytest.approx(
+        {"animate": 0.75, "noise": 0.125, "periodic": 0.0625, "static": 0.0625})
+    assert fig["animate"][1] == pytest.approx(np.std([0.5, 1.0], ddof=1) / np.sqrt(2))  # s.e. over the 2 runs
     md = bl.figure5a_markdown(bl.figure5a(res))
-    assert "| human | 0.550 | 0.240 | 0.140 | 0.070 | 0 |" in md and "| gamma | 0.750 | 0.125 |" in md
-    assert "| 0.200 |" in md
+    assert "| gamma | 0.750 (0.250) | 0.125 (0.125) |" in md and "human |" not in md
 
 
 def test_a_sweep_aggregated_part_way_still_writes_its_tables_and_figures(tmp_path):
@@ -334,7 +332,7 @@ def test_tiny_sweep_writes_tables_and_skips_done_runs(tmp_path, capsys):
     bl.compare_main(argv)
     for f in ("tables.md", "figure3.png", "figure4.png", "figure5a.png"):
         assert (tmp_path / f).exists()
-    assert "| human | 0.550 |" in (tmp_path / "tables.md").read_text()
+    assert "| method | animate | noise | periodic | static |" in (tmp_path / "tables.md").read_text()
     assert os.path.exists(tmp_path / "adversarial" / "mixture_chasing_s1" / "summary.json")
     assert "0 runs done, 4 to go" in capsys.readouterr().out
     bl.compare_main(argv)
