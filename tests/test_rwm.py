@@ -239,7 +239,10 @@ def test_actor_gives_zero_probability_to_invalid_slots():
     slots = rwm.sample_slot(p.repeat(40, 1))
     assert valid.repeat(40, 1)[torch.arange(200), slots].all()
     logp, ent = actor.logp_entropy(feat, attrs, valid, slots[:5])
-    assert torch.isfinite(logp).all() and (ent >= 0).all()
+    rows = torch.arange(5)
+    assert torch.allclose(logp, p[rows, slots[:5]].log(), atol=1e-6)  # log π(slot) of the sampled slot
+    by_hand = torch.stack([-(p[i][valid[i]] * p[i][valid[i]].log()).sum() for i in range(5)])
+    assert torch.allclose(ent, by_hand, atol=1e-5)  # H[π] over the valid slots (invalid ones have p = 0)
 
 
 def test_high_level_world_model_loss_falls_on_a_fixed_batch():
