@@ -44,7 +44,8 @@ class Config(gp.Config):
 # -- curiosity signals ---------------------------------------------------------------------------------
 # Each is a gp.Signal: reward(x, a) -> (B,) for fresh windows x (B, W, D), a (B, W - 1); score(x, a), the same
 # without side effects; before_update() / update(x, a) around every world-model step on the batch b_j;
-# trains_controller; rescores_replay; state_dict / load_state_dict for checkpoints.
+# trains_controller; state_dict / load_state_dict for checkpoints. With --q-reward current (the default) the
+# DQN replays every signal's windows with their score under its current state, the same rule for all.
 
 
 class DeltaProgress(gp.GammaProgress):

@@ -5,9 +5,10 @@ A curious agent at the centre of the Playroom (envs.py) rotates its gaze; a worl
 LSTM component per behaviour group I_k learns to predict the agents it sees; a DQN controller is
 rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential moving average of θ_new:
 Eq. 5 started at θ_old = θ_0 (--theta-old mixture: Eq. 4's mixture of θ_1..θ_k, without θ_0's remnant).
-By default that progress is averaged per group before it is credited, and replayed
-windows are credited under the current averages (--group-rate, --q-reward; not in the paper, the README
-shows why); --preset printed runs Algorithm 1 as printed (PRESETS lists what it changes).
+By default that progress is averaged per group before it is credited (--group-rate), and the DQN replays
+every window with its reward recomputed under the signal's current state, for every signal alike
+(--q-reward; neither is in the paper, the README shows why); --preset printed runs Algorithm 1 as printed
+(PRESETS lists what it changes).
 
 Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, ~90 s on a laptop)
      python gamma_progress.py --animate reaching --seed 1 --gif
@@ -75,9 +76,9 @@ class Config:
                                    "0: the --eps-decay schedule")
     absolute_pos: bool = arg(False, "the world model predicts absolute positions (default: displacements from the "
                                     "last input frame, our choice; Appendix E is missing)")
-    q_reward: str = arg("current", "with --group-rate > 0, the DQN replays a window with its reward Σ_k f_k ρ_k under "
-                                   "the current ρ (current) or as stored when it was collected (stored, Algorithm 1)",
-                        choices=("current", "stored"))
+    q_reward: str = arg("current", "the DQN replays a window with its reward recomputed by the signal's score under its "
+                                   "current state, over the same running RMS (current; every signal alike), or as "
+                                   "stored when it was collected (stored, Algorithm 1)", choices=("current", "stored"))
     reward_mask_weight: float = arg(1.0, "weight of the mask cross-entropy inside the L of the progress reward "
                                          "(1: the paper's L; 0: positions only)")
     reward_norm: float = arg(1e-3, "divide rewards by their running RMS, an EMA of this rate per step (0: off; "
@@ -248,17 +249,15 @@ class Signal:
     a (B, W - 1) int64 actions, a[:, j] leading from x[:, j] to x[:, j + 1]; every reward is (B,).
 
     reward(x, a)     the reward of freshly collected windows; may update running statistics.
-    score(x, a)      the reward of replayed windows under the signal's current state; no side effects.
+    score(x, a)      the reward of replayed windows under the signal's current state; no side effects
+                     (with --q-reward current the DQN's reward for every replayed window, whatever the signal).
     before_update()  just before each world-model step θ_new <- θ_new - η_ω ∇L(θ_new, b_j).
     update(x, a)     just after it, on the same batch b_j (γ-Progress: Eq. 5).
     trains_controller  False: the controller is never trained and the gaze stays uniform (Random).
-    rescores_replay    True: with --q-reward current the DQN replays a window with score(x, a)
-                       instead of the reward stored when it was collected.
     state_dict() / load_state_dict(state)  the signal's state, as plain data, for checkpoints.
     """
 
     trains_controller = True
-    rescores_replay = False
 
     def reward(self, x, a):
         return self.score(x, a)
@@ -299,10 +298,6 @@ class GammaProgress(Signal):
         self.mixture, self.k = mixture, 0  # k: world-model updates so far
         self.group_rate = group_rate
         self.rho = world_model.slot_valid.new_zeros(len(world_model.slot_valid))  # ρ_k (K,), on the model's device
-
-    @property
-    def rescores_replay(self):
-        return self.group_rate > 0  # ρ moves; a window's f_k does not
 
     @torch.no_grad()
     def progress(self, x, a):
@@ -519,8 +514,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 signal.update(x, a)  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new (Eq. 5)
                 if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
                     s_j, a_j, r_j, s_next_j = map(run.tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n): as paid
-                    if cfg.q_reward == "current" and signal.rescores_replay:
-                        r_j = run.replayed_rewards(b)  # credited under the current ρ (not in the paper)
+                    if cfg.q_reward == "current":  # every signal: b_j rescored now (not in the paper)
+                        r_j = run.replayed_rewards(b)
                     run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)
                     run.n_q_updates += 1
                     if run.n_q_updates % cfg.target_every == 0:

@@ -220,6 +220,46 @@ def test_random_never_updates_the_controller(tmp_path, monkeypatch):
     assert len(calls) > 50
 
 
+@pytest.mark.parametrize("q_reward", ["current", "stored"])
+@pytest.mark.parametrize("method", ["gamma", "delta", "rnd", "disagreement", "adversarial"])
+def test_every_signal_replays_its_score_now_or_the_stored_reward(method, q_reward, tmp_path, monkeypatch):
+    """One replay rule for every signal: with --q-reward current the DQN's reward for a replayed batch b_j is the
+    signal's score of b_j's windows, computed after this round's updates (γ, δ: their credit; RND: the predictor's
+    error; Disagreement: the ensemble's variance; Adversarial: the ℓ2 loss); with stored, the reward stored when
+    the window was collected, and nothing is rescored."""
+    seen, make, transitions, dqn_update = [], bl.make_signal, gp.Replay.transitions, gp.dqn_update
+
+    def spying(wm, cfg):
+        sig = make(wm, cfg)
+        score = sig.score
+        sig.score = lambda x, a: seen.append(("score", x.clone(), score(x, a))) or seen[-1][2]
+        return sig
+
+    def spy_transitions(buf, ends, n=1):
+        out = transitions(buf, ends, n)
+        seen.append(("stored", torch.as_tensor(buf.windows(ends)[0]), torch.as_tensor(out[2])))
+        return out
+
+    def spy_dqn(q, q_target, opt, s, a, r, s_next, discount):
+        seen.append(("dqn", None, r.clone()))
+        return dqn_update(q, q_target, opt, s, a, r, s_next, discount)
+
+    monkeypatch.setattr(bl, "make_signal", spying)
+    monkeypatch.setattr(gp.Replay, "transitions", spy_transitions)
+    monkeypatch.setattr(gp, "dqn_update", spy_dqn)
+    bl.run_one(small(tmp_path, method=method, steps=300, q_reward=q_reward, reward_norm=0.0))
+    dqn = [i for i, (kind, _, _) in enumerate(seen) if kind == "dqn"]
+    assert len(dqn) > 10
+    for i in dqn:
+        if q_reward == "current":  # b_j's transitions, then the score of the very same windows, then the DQN on it
+            (k2, windows, _), (k1, scored, score) = seen[i - 2], seen[i - 1]
+            assert (k2, k1) == ("stored", "score") and torch.equal(scored, windows)
+            assert torch.equal(seen[i][2][:, 0], score)
+        else:  # the stored rewards, nothing rescored in between
+            kind, _, stored = seen[i - 1]
+            assert kind == "stored" and torch.equal(seen[i][2], stored)
+
+
 def fake(method, world, behavior, seed, final_loss, ratio, inanimate_ratio=None):
     return dict(method=method, world=world, behavior=behavior, seed=seed, final_loss=final_loss, ratio=ratio,
                 share=ratio / 10, inanimate_ratio=ratio if inanimate_ratio is None else inanimate_ratio)

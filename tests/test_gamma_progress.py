@@ -250,30 +250,6 @@ def test_replay_n_step_transitions_take_n_rewards_and_the_state_n_steps_on():
     assert buf.transitions(np.array([4]))[2].shape == (1, 1)
 
 
-@pytest.mark.parametrize("q_reward", ["current", "stored"])
-def test_dqn_replays_rewards_under_the_current_rho_or_as_stored(tmp_path, monkeypatch, q_reward):
-    seen = []
-    real_score, real_update = gp.GammaProgress.score, gp.dqn_update
-
-    def score(self, x, a):
-        out = real_score(self, x, a)
-        seen.append(("score", out.clone()))
-        return out
-
-    def update(q, q_target, opt, s, a, r, s_next, discount):
-        seen.append(("dqn", r.clone()))
-        return real_update(q, q_target, opt, s, a, r, s_next, discount)
-
-    monkeypatch.setattr(gp.GammaProgress, "score", score)
-    monkeypatch.setattr(gp, "dqn_update", update)
-    gp.train(small_cfg(tmp_path, steps=300, q_reward=q_reward, reward_norm=0.0))
-    dqn = [i for i, (kind, _) in enumerate(seen) if kind == "dqn"]
-    assert len(dqn) > 10
-    for i in dqn:  # in "current" mode the DQN's reward is the score computed just before it, on b_j
-        replayed = seen[i - 1][0] == "score" and torch.equal(seen[i - 1][1], seen[i][1][:, 0])
-        assert replayed == (q_reward == "current")
-
-
 def test_end_to_end_outputs_resume_and_determinism(tmp_path):
     cfg = small_cfg(tmp_path, gif=True)
     summary = gp.train(cfg)
