@@ -435,7 +435,7 @@ class Replay:
         """n-step DQN transitions j = end - 1: s = x_{j-1:j+1}, a_j, r (B, n) = r_j..r_{j+n-1},
         s' = x_{j+n-1:j+n+1} (flattened pairs; ends + n - 1 <= self.n)."""
         j = ends - 1
-        s = np.concatenate([self.obs[j - 1], self.obs[j]], 1)
+        s = np.concatenate([self.obs[np.maximum(j - 1, 0)], self.obs[j]], 1)  # at j = 0 the controller saw obs 0 twice
         s_next = np.concatenate([self.obs[j + n - 1], self.obs[j + n]], 1)
         return s, self.act[j], self.rew[j[:, None] + np.arange(n)], s_next
 
@@ -495,7 +495,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
         action = run.act(epsilon(cfg, t))
         obs, _, _, _, info = run.env.step(action)
         buf.add(obs, action, info["visible_quadrant"])
-        if buf.n >= max(cfg.prefill, W + cfg.q_nstep) and buf.n % cfg.update_every == 0:
+        # the first window x_{0:W} is complete at obs W - 1 (Algorithm 1 updates from then on; --prefill waits)
+        if buf.n >= max(cfg.prefill, W - 2 + cfg.q_nstep) and buf.n % cfg.update_every == 0:
             # c = L(θ_new) - L(θ_old) for the windows collected since the last round. The models only
             # change in update rounds, so computing them here in one batch equals computing them per step.
             ends = np.arange(run.rewarded + 1, buf.n + 1)
@@ -555,7 +556,7 @@ class Run:
         self.val = validation_windows(env, cfg)  # Section 6's μ
         self.reward_scale = RewardScale(cfg.reward_norm)
         self.metrics, self.n_q_updates, self.wm_loss, self.q_loss = [], 0, float("nan"), float("nan")
-        self.rewarded = self.buf.window - 1  # rewards are known for windows ending at obs <= rewarded
+        self.rewarded = self.buf.window - 2  # rewards are known for windows ending at obs <= rewarded (none yet)
         if cfg.resume and os.path.exists(self.ckpt_path):
             self.resume(torch.load(self.ckpt_path, weights_only=False))
         else:
@@ -580,7 +581,8 @@ class Run:
         """b_j ~ B: cfg.batch window ends, uniform over the buffer (its last cfg.buffer steps if set), each
         with the cfg.q_nstep steps after it in the buffer."""
         cfg, buf = self.cfg, self.buf
-        lo = max(buf.window, buf.n - cfg.buffer + 1) if cfg.buffer else buf.window
+        first = buf.window - 1  # the first window ends at obs W - 1
+        lo = max(first, buf.n - cfg.buffer + 1) if cfg.buffer else first
         return self.rng.integers(lo, buf.n + 2 - cfg.q_nstep, cfg.batch)
 
     def check_finite(self, loss):

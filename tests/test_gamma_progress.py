@@ -250,6 +250,25 @@ def test_replay_n_step_transitions_take_n_rewards_and_the_state_n_steps_on():
     assert buf.transitions(np.array([4]))[2].shape == (1, 1)
 
 
+def test_the_first_update_comes_with_the_first_complete_window(tmp_path, monkeypatch):
+    """With --prefill 0 the first round (reward, world-model and DQN update) comes at obs τ_in + τ_out - 1, the
+    first moment a whole window x_{0:τ_in+τ_out} exists (Algorithm 1), and its batch holds that window only."""
+    rounds, sample = [], gp.Run.sample_batch
+
+    def spy(run):
+        ends = sample(run)
+        rounds.append((run.buf.n, ends.copy()))
+        return ends
+
+    monkeypatch.setattr(gp.Run, "sample_batch", spy)
+    cfg = small_cfg(tmp_path, steps=12, prefill=0, update_every=1, eval_every=12, batch=4)
+    gp.train(cfg)
+    W = cfg.tau_in + cfg.tau_out
+    assert rounds[0][0] == W - 1 and set(rounds[0][1]) == {W - 1}
+    assert [n for n, _ in rounds] == list(range(W - 1, cfg.steps + 1))  # then one round per step
+    assert min(e.min() for _, e in rounds) == W - 1 and all(e.max() <= n for n, e in rounds)
+
+
 def test_end_to_end_outputs_resume_and_determinism(tmp_path):
     cfg = small_cfg(tmp_path, gif=True)
     summary = gp.train(cfg)
