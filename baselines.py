@@ -802,8 +802,9 @@ LADDER = (("printed (Algorithm 1)", gp.PRESETS["printed"]),
           ("+ reward normalisation (RMS)", dict(reward_norm=gp.Config.reward_norm)),
           ("+ per-group progress, stored credit", dict(group_rate=gp.Config.group_rate)),
           ("+ current credit on replay", dict(q_reward="current")),
-          ("+ ε decay over 20% of the run", dict(eps_per_step=0.0)),
-          ("+ displacement outputs = defaults", dict(absolute_pos=False)))
+          ("+ ε decay over 20% of the run", dict(eps_per_step=0.0, eps_end=gp.Config.eps_end)),
+          ("+ displacement outputs", dict(absolute_pos=False)),
+          ("+ 500 random steps first = defaults", dict(prefill=gp.Config.prefill)))
 
 
 def ladder_configs(out, behaviors, seeds, steps):

@@ -70,10 +70,10 @@ class Config:
     q_nstep: int = arg(1, "n-step DQN return (1: the one-step DQN of Algorithm 1; not in the paper)")
     target_every: int = arg(250, "DQN updates between syncs of the target Q-network (Mnih et al. 2015)")
     eps_start: float = arg(1.0, "ε-greedy(Q_φ, ε) of Algorithm 1: initial ε")
-    eps_end: float = arg(0.05, "ε-greedy: final ε (the floor of both schedules)")
+    eps_end: float = arg(0.05, "ε-greedy: final ε (the floor of both schedules; printed: 0, Algorithm 1 states none)")
     eps_decay: float = arg(0.2, "ε-greedy: fraction of the run over which ε falls linearly (our schedule)")
-    eps_per_step: float = arg(0.0, "Algorithm 1's ε <- ε - this per env step, floored at --eps-end (printed: 0.0001); "
-                                   "0: the --eps-decay schedule")
+    eps_per_step: float = arg(0.0, "Algorithm 1's ε <- ε - this per env step, floored at --eps-end (printed: 0.0001, "
+                                   "floor 0); 0: the --eps-decay schedule")
     absolute_pos: bool = arg(False, "the world model predicts absolute positions (default: displacements from the "
                                     "last input frame, our choice; Appendix E is missing)")
     q_reward: str = arg("current", "the DQN replays a window with its reward recomputed by the signal's score under its "
@@ -83,7 +83,8 @@ class Config:
                                          "(1: the paper's L; 0: positions only)")
     reward_norm: float = arg(1e-3, "divide rewards by their running RMS, an EMA of this rate per step (0: off; "
                                    "not in the paper)")
-    prefill: int = arg(500, "uniform random steps before the first update")
+    prefill: int = arg(500, "uniform random steps before the first update (0: the first update comes with the first "
+                            "complete window, τ_in + τ_out observations, as in Algorithm 1; not in the paper)")
     eval_every: int = arg(1000, "steps between evaluations (validation loss L_μ of Section 6, attention) "
                                 "and checkpoints")
     val_episodes: int = arg(8, "validation trajectories μ per behaviour (Section 6)")
@@ -96,18 +97,20 @@ class Config:
     quiet: bool = arg(False, "no progress bar")
     gif: bool = arg(False, "save a first-person + top-down GIF of the learned policy at the end")
     preset: str = arg("", "'paper': the paper's scale; 'printed': Algorithm 1 as printed; 'printed,paper' both "
-                          "(flags given explicitly still win)")
+                          "(flags given explicitly still win, --no-X included)")
 
 
 PRESETS = {
     # Paper scale: Figure 3 evaluates every 5000 steps; the total is in the missing Appendix E (our choice).
     "paper": dict(steps=200_000, eval_every=5000, hidden=128, update_every=1),
     # Algorithm 1 as printed: Eq. 6 per window (no per-group averaging), the reward stored when the
-    # window is collected, no reward normalisation, M = 1 world-model and DQN update per env step,
-    # ε <- ε - 0.0001 per step, absolute positions. Unseen inputs stay zero-filled (Section 5's model
-    # predictions need the future actions the MLP sees, which Appendix E does not say how to fill).
-    "printed": dict(group_rate=0.0, q_reward="stored", reward_norm=0.0, update_every=1, updates=1,
-                    eps_per_step=1e-4, absolute_pos=True),
+    # window is collected, no reward normalisation, M = 1 world-model and DQN update per env step from
+    # the first complete window on (no prefill), ε <- ε - 0.0001 per step with no floor (none is printed;
+    # ε stays at 0 from step 10,000), absolute positions. Unseen inputs stay zero-filled: the paper fills
+    # them with the model's own prediction c̃, but does not say whether a replayed window keeps the c̃ of
+    # the model that collected it or gets the current model's (Appendix E is missing); not implemented.
+    "printed": dict(group_rate=0.0, q_reward="stored", reward_norm=0.0, update_every=1, updates=1, prefill=0,
+                    eps_per_step=1e-4, eps_end=0.0, absolute_pos=True),
 }
 
 # -- world model (Section 5) ----------------------------------------------------------------------
@@ -477,7 +480,7 @@ def gamma_signal(world_model, cfg):
 
 
 def epsilon(cfg, t):
-    if cfg.eps_per_step:  # Algorithm 1: ε <- ε - 0.0001 at every step (the floor is our choice)
+    if cfg.eps_per_step:  # Algorithm 1: ε <- ε - 0.0001 at every step (floored at --eps-end: printed 0)
         return max(cfg.eps_start - cfg.eps_per_step * t, cfg.eps_end)
     frac = min(t / max(cfg.eps_decay * cfg.steps, 1.0), 1.0)
     return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
@@ -818,8 +821,8 @@ def parse_config(argv=None, config_cls=Config, presets=PRESETS, description=__do
     for f in dataclasses.fields(config_cls):
         flag, meta = "--" + f.name.replace("_", "-"), dict(f.metadata)
         meta["help"] += f" (default: {f.default!r})"
-        if f.type in (bool, "bool"):
-            p.add_argument(flag, action="store_true", default=argparse.SUPPRESS, **meta)
+        if f.type in (bool, "bool"):  # --X and --no-X: either, given, wins over a preset
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS, **meta)
         else:
             p.add_argument(flag, type=type(f.default), default=argparse.SUPPRESS, **meta)
     given = vars(p.parse_args(argv))

@@ -447,9 +447,9 @@ def test_ladder_adds_one_departure_per_row_and_ends_at_the_defaults(tmp_path):
               and getattr(last, f.name) != getattr(default, f.name)]
     assert differ == [], differ  # the last γ row is the default config
     fields = [f.name for f in dataclasses.fields(bl.Config)]
-    for (_, above), (_, below) in zip(rows[:-2], rows[1:-1]):  # each row changes what its label says, no more
+    for (_, above), (_, below), (_, change) in zip(rows[:-2], rows[1:-1], bl.LADDER[1:]):  # what its label says
         changed = [k for k in fields if k != "out" and getattr(above[0], k) != getattr(below[0], k)]
-        assert len(changed) == 1, changed
+        assert sorted(changed) == sorted(change), (changed, change)  # one departure (ε: its schedule and its floor)
     assert len({c.out for _, cs in rows for c in cs}) == len(rows)  # one folder per row
     res = [dict(method="gamma", world="mixture", behavior="chasing", seed=s, final_loss=v, ratio=2.0, share=0.3)
            for s, v in enumerate((1.0, 3.0))]

@@ -433,10 +433,41 @@ def test_preset_printed_composes_with_paper_and_rejects_unknown_names(capsys):
     assert gp.GammaProgress(tiny_model(envs.PlayroomEnv())).group_rate == gp.Config().group_rate
 
 
-def test_printed_epsilon_falls_by_0001_per_step():
+def test_printed_epsilon_falls_by_0001_per_step_to_0():
     cfg = dataclasses.replace(gp.Config(), **gp.PRESETS["printed"])
     assert gp.epsilon(cfg, 0) == 1.0 and gp.epsilon(cfg, 2500) == pytest.approx(0.75)
-    assert gp.epsilon(cfg, 100_000) == cfg.eps_end
+    assert gp.epsilon(cfg, 9_900) == pytest.approx(0.01) and gp.epsilon(cfg, 10_000) == pytest.approx(0.0, abs=1e-12)
+    assert gp.epsilon(cfg, 100_000) == 0.0  # no floor: Algorithm 1 states none
+    assert gp.epsilon(gp.Config(), 100_000) == pytest.approx(0.05)  # our schedule keeps its floor
+
+
+@pytest.mark.parametrize("flag", [f.name for f in dataclasses.fields(gp.Config) if f.type in (bool, "bool")])
+def test_every_boolean_flag_has_an_off_switch_that_beats_a_preset(flag, monkeypatch):
+    dash = flag.replace("_", "-")
+    monkeypatch.setitem(gp.PRESETS, "all_on", {flag: True})
+    assert getattr(gp.parse_config(["--preset", "all_on"]), flag) is True
+    assert getattr(gp.parse_config(["--preset", "all_on", f"--no-{dash}"]), flag) is False
+    assert getattr(gp.parse_config([f"--no-{dash}", "--preset", "all_on"]), flag) is False  # wherever it stands
+    monkeypatch.setitem(gp.PRESETS, "all_off", {flag: False})
+    assert getattr(gp.parse_config(["--preset", "all_off", f"--{dash}"]), flag) is True
+
+
+def test_preset_printed_with_no_absolute_pos_predicts_displacements():
+    cfg = gp.parse_config(["--preset", "printed", "--no-absolute-pos"])
+    assert not cfg.absolute_pos and cfg.group_rate == 0.0  # the rest of the preset stays
+    assert gp.world_model(envs.PlayroomEnv(), cfg).displacement
+    assert not gp.world_model(envs.PlayroomEnv(), gp.parse_config(["--preset", "printed"])).displacement
+
+
+def test_printed_first_update_comes_at_the_first_complete_window(tmp_path, monkeypatch):
+    """--preset printed: no prefill; the first round comes when τ_in + τ_out observations exist."""
+    firsts, sample = [], gp.Run.sample_batch
+    monkeypatch.setattr(gp.Run, "sample_batch", lambda run: firsts.append(run.buf.n + 1) or sample(run))
+    flags = ["--preset", "printed", "--steps", "20", "--eval-every", "20", "--val-episodes", "1", "--val-len", "8",
+             "--hidden", "8", "--q-hidden", "16", "--batch", "4", "--threads", "1", "--quiet", "--out", str(tmp_path)]
+    cfg = gp.parse_config(flags)
+    gp.train(cfg)
+    assert firsts[0] == cfg.tau_in + cfg.tau_out  # observations obs[0..n] when the first batch is drawn
 
 
 def test_printed_world_model_predicts_absolute_positions():
@@ -466,12 +497,13 @@ def test_printed_rewards_are_eq6_per_window_stored_at_collection_one_update_per_
     monkeypatch.setattr(gp.GammaProgress, "update", lambda self, *a: updates.append(1) or real_update(self, *a))
     cfg = dataclasses.replace(small_cfg(tmp_path, steps=300), **gp.PRESETS["printed"])
     gp.train(cfg)
-    assert all(n == 1 for n, _, _ in calls[1:])  # one window per env step, rewarded when it is collected
+    W = cfg.tau_in + cfg.tau_out
+    assert cfg.prefill == 0 and all(n == 1 for n, _, _ in calls)  # one window per env step, rewarded when collected
     assert all(torch.allclose(out, want, atol=1e-6) for _, out, want in calls)
-    assert len(updates) == cfg.steps - cfg.prefill + 1  # one world-model update per env step
+    assert len(updates) == len(calls) == cfg.steps - (W - 1) + 1  # one world-model update per env step from obs W - 1
     stored = torch.load(os.path.join(tmp_path, "run", "checkpoint.pt"), weights_only=False)["buffer"]["rew"]
     rewards = torch.cat([out for _, out, _ in calls]).numpy()
-    assert np.allclose(stored[cfg.prefill - 1:cfg.steps], rewards[-(cfg.steps - cfg.prefill + 1):])  # not rescaled
+    assert np.allclose(stored[W - 2:cfg.steps], rewards)  # every window's reward, not rescaled
 
 
 # -- the core pieces copy out alone ---------------------------------------------------------------------
