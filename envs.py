@@ -48,6 +48,7 @@ FOV_DEG = 50.0  # horizontal (and vertical) field of view
 IMG = 64  # first-person image side (pixels)
 DT = 0.1  # physics time step per env step (s)
 GAZE_STEPS_DEG = (0, 12, -12, 24, -24, 48, -48, 96, -96)  # Discrete(9): stay, +-12, +-24, +-48, +-96
+GAZE_LATTICE_DEG = 12.0  # the gaze's lattice: reset draws a multiple of it, every action adds one
 SLOTS_PER_AREA = 2  # fixed slot layout: quadrant k owns slots 2k, 2k+1 in every world
 N_SLOTS = 4 * SLOTS_PER_AREA
 N_AUX = 3  # auxiliary objects per quadrant
@@ -271,6 +272,7 @@ class Peekaboo(Behavior):
     HIDE, SIDE, OUT = (1.0, 0.0), (0.2, 0.95), (-0.8, 0.0)  # (radial, tangential) way points
     PEEK_EVERY, PEEK_OUT = 10, 4  # steps from one peek's start to the next; steps heading for the edge
     HOLD = 3  # steps out in the open before a watched peekaboo hides again
+    GAME_CYCLE = 30  # deterministic, watched: 6 steps out, 4 there, 5 back, then the same round the other side
 
     def reset(self):
         self.progress, self.delay, self.was_gazed, self.side, self.speed = 0.0, 0, False, 1.0, 0.4
@@ -395,6 +397,11 @@ def _angle_diff_deg(a, b):
 def nearest_quadrant(gaze_deg):
     """The quadrant k whose play area's bearing 45 + 90 k degrees is nearest the gaze (0..3)."""
     return int(round((gaze_deg - 45.0) / 90.0)) % 4
+
+
+def lattice_gaze(deg):
+    """The gaze angle nearest `deg` that the agent's gaze takes (a multiple of GAZE_LATTICE_DEG), in [0, 360)."""
+    return GAZE_LATTICE_DEG * round(deg / GAZE_LATTICE_DEG) % 360.0
 
 
 def gazed_quadrant(gaze_deg, fov_deg=FOV_DEG):
@@ -524,7 +531,8 @@ class PlayroomEnv(gym.Env):
             for s, p in zip(self.groups[k], beh.reset()):
                 self.pos[s] = [float(p[0]), float(p[1])]
         self.space = self._build_space()
-        self.gaze_deg = float(options.get("gaze_deg", 12.0 * self.np_random.integers(30)))
+        lattice = GAZE_LATTICE_DEG * self.np_random.integers(round(360 / GAZE_LATTICE_DEG))  # drawn either way
+        self.gaze_deg = float(options.get("gaze_deg", lattice))
         self.gazed = self.gazed_quadrant()
         self.t = 0
         self.x_aux = (self.aux / ROOM_HALF).ravel().tolist()
@@ -789,11 +797,14 @@ def validation_set(behavior, stochastic=False, n=8, seed=0, T=40):
     """Held-out trajectories per behaviour for the validation loss L_mu (Section 6).
 
     The gaze is fixed on the behaviour's quadrant (quadrant 3 for animate behaviours, its mixture
-    quadrant otherwise) and each trajectory has the crafted variation of Section 6 (the paper's
-    Appendix F is missing; these are our choices): reaching with its three objects at new random
-    places; peekaboo watched from the start (it comes out and plays), left at a random step and watched again a
-    few steps later (the gaze's effect is what there is to predict in a contingent behaviour); static at a new random place;
-    every other behaviour from a new phase (a random number of warm-up steps).
+    quadrant otherwise), at the lattice angle nearest the quadrant's bearing (48, 132, 228 or 312 deg:
+    one the agent's gaze takes; the whole play area stays in view), and each trajectory has the crafted
+    variation of Section 6 (the paper's Appendix F is missing; these are our choices): reaching with its
+    three objects at new random places; peekaboo watched from the start with its game already under way,
+    at a phase of its GAME_CYCLE that differs between trajectories (distinct warm-up steps under the gaze,
+    up to GAME_CYCLE trajectories), left at a random step and watched again a few steps later (the gaze's
+    effect is what there is to predict in a contingent behaviour); static at a new random place; every
+    other behaviour from a new phase (a random number of warm-up steps).
     Returns obs (n, T + 1, OBS_DIM) float32, actions (n, T) int64 (action t leads from obs t to t+1),
     and `quadrant`, the index of the component group I_k that the case scores.
     """
@@ -803,6 +814,8 @@ def validation_set(behavior, stochastic=False, n=8, seed=0, T=40):
     q = 3 if behavior in ANIMATE else ("static", "periodic", "noise").index(behavior)
     rng = np.random.default_rng(seed)
     obs, acts = np.zeros((n, T + 1, OBS_DIM), np.float32), np.zeros((n, T), np.int64)
+    if behavior == "peekaboo":  # distinct phases of the game (its deterministic states repeat after GAME_CYCLE)
+        phases = np.resize(rng.permutation(Peekaboo.GAME_CYCLE), n)
     for i in range(n):
         aux = env.default_aux.copy()
         if behavior == "reaching":  # new object places, well apart, inside the area
@@ -811,12 +824,11 @@ def validation_set(behavior, stochastic=False, n=8, seed=0, T=40):
                 if min(np.hypot(*(local[a] - local[b])) for a in range(3) for b in range(a)) > 1.2:
                     break
             aux[N_AUX * q:N_AUX * (q + 1)] = np.array(env.areas[q].c) + local
-        bearing = env.areas[q].bearing_deg
-        start = bearing
-        ob, _ = env.reset(seed=int(rng.integers(2 ** 31)), options={"aux": aux, "gaze_deg": start})
-        if behavior != "peekaboo":  # new start state: warm the program up for a random number of steps
-            for _ in range(int(rng.integers(0, 40))):
-                ob, *_ = env.step(0)
+        gaze = lattice_gaze(env.areas[q].bearing_deg)
+        ob, _ = env.reset(seed=int(rng.integers(2 ** 31)), options={"aux": aux, "gaze_deg": gaze})
+        # new start state: warm the program up (peekaboo: its game, watched) for a random number of steps
+        for _ in range(int(phases[i]) if behavior == "peekaboo" else int(rng.integers(0, 40))):
+            ob, *_ = env.step(0)
         schedule = np.zeros(T, np.int64)
         if behavior == "peekaboo":  # look away at step t1, back at t2
             t1 = int(rng.integers(6, T // 2))

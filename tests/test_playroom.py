@@ -328,6 +328,51 @@ def test_validation_set():
     assert not np.allclose(aux[0], default) and not np.allclose(aux[0], aux[1])  # objects moved
 
 
+def test_validation_gazes_are_on_the_agents_lattice_with_the_whole_area_in_view():
+    """Every validation observation's gaze is one the agent's gaze takes (a multiple of 12 deg, as reset and
+    the actions make it), and from each quadrant's validation gaze every point of its play area is in view."""
+    for behavior in envs.BEHAVIORS:
+        v = validation_set(behavior, n=3, seed=0, T=30)
+        gaze = np.degrees(np.arctan2(v["obs"][..., -1], v["obs"][..., -2]))  # x_ego = (cos, sin)
+        steps = gaze / envs.GAZE_LATTICE_DEG
+        assert np.abs(steps - np.round(steps)).max() < 1e-3, behavior
+    env = PlayroomEnv()
+    env.reset(seed=0)
+    assert all(env.reset(seed=s)[1]["gaze_deg"] % envs.GAZE_LATTICE_DEG == 0 for s in range(20))  # reset's lattice
+    for k in range(4):
+        g = envs.lattice_gaze(envs.Area(k).bearing_deg)
+        assert g % envs.GAZE_LATTICE_DEG == 0 and abs((g - envs.Area(k).bearing_deg + 180) % 360 - 180) == pytest.approx(3.0)
+        c = envs.Area(k).c
+        for dx in np.linspace(-envs.INNER, envs.INNER, 9):
+            for dz in np.linspace(-envs.INNER, envs.INNER, 9):
+                bearing = math.degrees(math.atan2(c[1] + dz, c[0] + dx))
+                assert abs((bearing - g + 180) % 360 - 180) <= envs.FOV_DEG / 2 - 5, (k, dx, dz)  # 5 deg to spare
+        assert envs.gazed_quadrant(g) == k
+
+
+@pytest.mark.parametrize("stochastic", [False, True])
+def test_peekaboo_validation_trajectories_differ_from_their_start(stochastic):
+    """No two of the n peekaboo validation trajectories agree on what their component sees (its agent's positions
+    and mask) over their first 6 observations; each is still watched, left, watched again."""
+    n, N = 8, envs.N_SLOTS
+    v = validation_set("peekaboo", stochastic, n=n, seed=10_000, T=40)
+    seen = np.concatenate([v["obs"][:, :6, 12:14], v["obs"][:, :6, 2 * N + 6:2 * N + 7]], -1).reshape(n, -1)  # slot 6
+    assert len({row.tobytes() for row in seen}) == n
+    for acts in v["actions"]:
+        assert acts[0] == 0 and list(acts[acts != 0]) == [7, 8]  # watched from the start, left (+96), back (-96)
+
+
+def test_peekaboo_deterministic_game_repeats_after_its_cycle():
+    """Watched all along, the deterministic game's agent positions repeat after Peekaboo.GAME_CYCLE steps and
+    after no shorter period (the validation cases start at distinct phases of it)."""
+    env = PlayroomEnv("mixture", "peekaboo")
+    env.reset(seed=0, options={"gaze_deg": envs.lattice_gaze(envs.Area(3).bearing_deg)})
+    pos = np.array([env.step(0)[4]["true_pos"][6] for _ in range(4 * envs.Peekaboo.GAME_CYCLE)])
+    C = envs.Peekaboo.GAME_CYCLE
+    assert np.abs(pos[C:] - pos[:-C]).max() < 1e-6
+    assert all(np.abs(pos[p:] - pos[:-p]).max() > 0.1 for p in range(1, C))
+
+
 def test_bad_inputs_raise_value_error():
     with pytest.raises(ValueError, match="mixture"):
         PlayroomEnv(world="ocean")
