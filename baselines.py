@@ -267,16 +267,20 @@ def _done(cfg):
 IGNORED_FIELDS = ("quiet", "resume", "out")
 # fields that config.json files written before their removal hold, with the value the code now always uses
 REMOVED_FIELDS = {"gamma_fast": 0.0, "credit_frames": "shown", "rnd_dim": 64}
+# fields added with a default that runs from before them did not have, with the value those runs had
+OLDER_DEFAULTS = {"bounded": False}
 SWEEP_AXES = ("method", "world", "animate", "stochastic", "seed", "steps", "out", "name")  # not for --set
 
 
 def stale_runs(configs):
     """Run folders whose config.json differs from the config the sweep would run there (a finished run
     is reused only if it ran the same config). A field the stored config lacks was added later and reads
-    as its default (new fields default to the old behaviour). Returns a list of (run folder, first
+    as its default (new fields default to the old behaviour) or, for OLDER_DEFAULTS, as what runs before
+    it did. Returns a list of (run folder, first
     differing field)."""
     stale = []
-    defaults = {**REMOVED_FIELDS, **json.loads(json.dumps(dataclasses.asdict(type(configs[0])())))} if configs else {}
+    defaults = {**REMOVED_FIELDS, **json.loads(json.dumps(dataclasses.asdict(type(configs[0])()))),
+                **OLDER_DEFAULTS} if configs else {}
     for c in configs:
         path = os.path.join(run_dir(c), "config.json")
         if not os.path.exists(path):
@@ -804,7 +808,8 @@ LADDER = (("printed (Algorithm 1)", gp.PRESETS["printed"]),
           ("+ current credit on replay", dict(q_reward="current")),
           ("+ ε decay over 20% of the run", dict(eps_per_step=0.0, eps_end=gp.Config.eps_end)),
           ("+ displacement outputs", dict(absolute_pos=False)),
-          ("+ 500 random steps first = defaults", dict(prefill=gp.Config.prefill)))
+          ("+ 500 random steps first", dict(prefill=gp.Config.prefill)),
+          ("+ bounded outputs = defaults", dict(bounded=True)))
 
 
 def ladder_configs(out, behaviors, seeds, steps):

@@ -76,6 +76,8 @@ class Config:
                                    "floor 0); 0: the --eps-decay schedule")
     absolute_pos: bool = arg(False, "the world model predicts absolute positions (default: displacements from the "
                                     "last input frame, our choice; Appendix E is missing)")
+    bounded: bool = arg(True, "bounded world-model outputs (not in the paper, see the README): positions squashed into "
+                              "the room by tanh, mask logits soft-clipped to ±10 (--no-bounded: raw linear outputs)")
     q_reward: str = arg("current", "the DQN replays a window with its reward recomputed by the signal's score under its "
                                    "current state, over the same running RMS (current; every signal alike), or as "
                                    "stored when it was collected (stored, Algorithm 1)", choices=("current", "stored"))
@@ -106,11 +108,12 @@ PRESETS = {
     # Algorithm 1 as printed: Eq. 6 per window (no per-group averaging), the reward stored when the
     # window is collected, no reward normalisation, M = 1 world-model and DQN update per env step from
     # the first complete window on (no prefill), ε <- ε - 0.0001 per step with no floor (none is printed;
-    # ε stays at 0 from step 10,000), absolute positions. Unseen inputs stay zero-filled: the paper fills
-    # them with the model's own prediction c̃, but does not say whether a replayed window keeps the c̃ of
-    # the model that collected it or gets the current model's (Appendix E is missing); not implemented.
+    # ε stays at 0 from step 10,000), absolute positions, raw (unbounded) outputs. Unseen inputs stay
+    # zero-filled: the paper fills them with the model's own prediction c̃, but does not say whether a
+    # replayed window keeps the c̃ of the model that collected it or gets the current model's (Appendix E
+    # is missing); not implemented.
     "printed": dict(group_rate=0.0, q_reward="stored", reward_norm=0.0, update_every=1, updates=1, prefill=0,
-                    eps_per_step=1e-4, eps_end=0.0, absolute_pos=True),
+                    eps_per_step=1e-4, eps_end=0.0, absolute_pos=True, bounded=False),
 }
 
 # -- world model (Section 5) ----------------------------------------------------------------------
@@ -136,19 +139,27 @@ class ComponentWorldModel(nn.Module):
     n_slots: N agent slots of x_ext; obs_dim: D = 3 N + |x_aux| + |x_ego| (split_obs's layout).
     pos_scale: multiplies the observation's positions (the room's half side: metres); n_actions: the
       controller's discrete actions, fed one-hot. displacement: positions are predicted as offsets from
-      the last input frame (default) or absolute.
+      the last input frame (default) or absolute. bounded (default; not in the paper): positions lie in
+      (-pos_scale, pos_scale), where the observation's positions lie in (-1, 1) (the room), and mask
+      logits in (-LOGIT_BOUND, LOGIT_BOUND), on any input, so no loss can grow without bound.
     forward(x, a): x (B, τ_in + τ_out, D) observation windows, a (B, τ_in + τ_out - 1) int64 actions
       (a[:, j] leads from x[:, j] to x[:, j + 1]). Returns positions (K, B, τ_out, S, 2), in the
       observation's units times pos_scale, and mask logits (K, B, τ_out, S) for x[:, τ_in:].
     loss(x, a) -> (K, B): Section 5's L per component and window.
     """
 
+    # L of the soft clip L tanh(z / L) on the mask logits: a wrong mask costs at most ~L = 10 nats per agent
+    # and frame, and the clip's floor, log(1 + e^-L) = 4.5e-5 per agent and frame, is under 1% of the
+    # smallest loss our tables report (0.027 per window, chasing: 2 agents x 2 frames).
+    LOGIT_BOUND = 10.0
+
     def __init__(self, groups, n_slots, obs_dim, tau_in, tau_out, hidden=64, *, pos_scale, n_actions,
-                 displacement=True):
+                 displacement=True, bounded=True):
         super().__init__()
         self.init_args = dict(groups=groups, n_slots=n_slots, obs_dim=obs_dim, tau_in=tau_in, tau_out=tau_out,
-                              hidden=hidden, pos_scale=pos_scale, n_actions=n_actions, displacement=displacement)
-        self.displacement = displacement
+                              hidden=hidden, pos_scale=pos_scale, n_actions=n_actions, displacement=displacement,
+                              bounded=bounded)
+        self.displacement, self.bounded = displacement, bounded
         K, S = len(groups), max(len(g) for g in groups)
         idx = torch.tensor([g + [g[0]] * (S - len(g)) for g in groups])  # (K, S) padded with a real slot
         self.register_buffer("slot_idx", idx)
@@ -202,12 +213,18 @@ class ComponentWorldModel(nn.Module):
         z = torch.cat([self.lstm(inp), future.expand(K, -1, -1)], -1)  # (K, B, H + (τ_out-1)·A)
         z = torch.relu(torch.baddbmm(self.b1, z, self.w1))
         y = torch.baddbmm(self.b2, z, self.w2).unflatten(-1, (self.tau_out, -1, 3))  # (K, B, τ_out, S, 3)
-        if not self.displacement:
-            return y[..., :2] * self.pos_scale, y[..., 2]
+        d, logit = y[..., :2], y[..., 2]  # (K, B, τ_out, S, 2), (K, B, τ_out, S)
         # Positions are predicted as a displacement from the last input frame's (masked) position: our
         # choice (Appendix E is missing); it lets the LSTM spend its capacity on motion, not on copying.
-        last = inp[:, :, -1, :2 * S].unflatten(-1, (S, 2))[:, :, None]  # (K, B, 1, S, 2)
-        return (last + y[..., :2]) * self.pos_scale, y[..., 2]
+        last = inp[:, :, -1, :2 * S].unflatten(-1, (S, 2))[:, :, None] if self.displacement else 0.0  # (K, B, 1, S, 2)
+        if not self.bounded:  # raw linear outputs
+            return (last + d) * self.pos_scale, logit
+        # Bounded (our choice, not in the paper): tanh keeps positions in the room however far the input lies
+        # from anything trained on; the displacement is added before the squash (d = 0 still copies the last
+        # position). The mask logits are soft-clipped to ±L, so a confident wrong mask costs at most ~L.
+        u = torch.atanh(last.clamp(-0.999, 0.999)) if self.displacement else 0.0  # the last position, unsquashed
+        L = self.LOGIT_BOUND
+        return torch.tanh(u + d) * self.pos_scale, L * torch.tanh(logit / L)
 
     def targets(self, x):
         """Ground truth for the output window: positions (K, B, τ_out, S, 2) scaled, masks (K, B, τ_out, S)."""
@@ -646,7 +663,7 @@ def world_model(env, cfg):
     """θ_new for the Playroom env: one component per behaviour group I_k of env.groups."""
     return ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, cfg.tau_in, cfg.tau_out, cfg.hidden,
                                pos_scale=envs.ROOM_HALF, n_actions=int(env.action_space.n),
-                               displacement=not cfg.absolute_pos)
+                               displacement=not cfg.absolute_pos, bounded=cfg.bounded)
 
 
 def run_dir(cfg):

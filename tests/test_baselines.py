@@ -413,6 +413,10 @@ def test_set_reaches_every_runs_config_and_a_stale_run_is_not_reused(tmp_path, c
     with pytest.raises(SystemExit):
         bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
     assert "(gamma_fast)" in capsys.readouterr().err
+    path.write_text(json.dumps({k: v for k, v in stored.items() if k != "bounded"}))  # from before bounded outputs
+    with pytest.raises(SystemExit):  # it ran unbounded: not reused by a bounded sweep
+        bl.compare_main(argv + ["--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])
+    assert "(bounded)" in capsys.readouterr().err
     path.write_text(json.dumps(stored))
     shutil.copytree(tmp_path / "random", tmp_path / "moved" / "random")  # a sweep folder moved elsewhere
     bl.compare_main(argv[:-1] + [str(tmp_path / "moved"), "--set", "update_every=2", "absolute_pos=1", "wm_lr=0.0005"])

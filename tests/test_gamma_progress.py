@@ -2,6 +2,7 @@
 on validation cases, the end-to-end run (outputs, resume, determinism) and bad input."""
 import csv
 import dataclasses
+import math
 import os
 import re
 import subprocess
@@ -470,16 +471,68 @@ def test_printed_first_update_comes_at_the_first_complete_window(tmp_path, monke
     assert firsts[0] == cfg.tau_in + cfg.tau_out  # observations obs[0..n] when the first batch is drawn
 
 
-def test_printed_world_model_predicts_absolute_positions():
+@pytest.mark.parametrize("bounded", [False, True])
+def test_printed_world_model_predicts_absolute_positions(bounded):
+    """Displacement and absolute outputs of the same weights differ by the last input position: added to the
+    output (unbounded) or to its atanh before the squash (bounded)."""
+    env = envs.PlayroomEnv()
+    ref = tiny_model(env)
+    disp = gp.ComponentWorldModel(**{**ref.init_args, "bounded": bounded})
+    absolute = gp.ComponentWorldModel(**{**disp.init_args, "displacement": False})
+    disp.load_state_dict(ref.state_dict()), absolute.load_state_dict(ref.state_dict())  # the same weights
+    x, a = torch.rand(3, 6, envs.OBS_DIM) * 0.9, torch.randint(0, 9, (3, 5))
+    with torch.no_grad():
+        (p_d, l_d), (p_a, l_a) = disp(x, a), absolute(x, a)
+    last = x[:, 3, :2 * envs.N_SLOTS].unflatten(-1, (envs.N_SLOTS, 2))[:, disp.slot_idx].permute(1, 0, 2, 3)
+    last = last[:, :, None].expand_as(p_d)
+    if bounded:
+        assert torch.allclose(torch.atanh(p_d / disp.pos_scale) - torch.atanh(p_a / disp.pos_scale), torch.atanh(last),
+                              atol=1e-4)
+    else:
+        assert torch.allclose(p_d - p_a, last * disp.pos_scale, atol=1e-5)
+    assert torch.equal(l_d, l_a)
+
+
+@pytest.mark.parametrize("displacement", [True, False])
+def test_bounded_outputs_stay_in_the_room_on_inputs_of_any_magnitude(displacement):
+    """Positions within ±pos_scale (the room: the observation's positions lie in (-1, 1)) and mask logits within
+    ±LOGIT_BOUND on random inputs up to 1e6 times the observations' scale, so the loss of a window stays under
+    τ_out S ((2 · 2 pos_scale)² + L + log 2); the unbounded model (--no-bounded) leaves both ranges."""
     env = envs.PlayroomEnv()
     torch.manual_seed(0)
-    disp = tiny_model(env)
+    bounded = gp.ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, 4, 2, 16, pos_scale=envs.ROOM_HALF,
+                                     n_actions=9, displacement=displacement)
     torch.manual_seed(0)
-    absolute = gp.ComponentWorldModel(**{**disp.init_args, "displacement": False})  # the same weights
-    x, a = torch.rand(3, 6, envs.OBS_DIM), torch.randint(0, 9, (3, 5))
-    (p_d, l_d), (p_a, l_a) = disp(x, a), absolute(x, a)
-    last = x[:, 3, :2 * envs.N_SLOTS].unflatten(-1, (envs.N_SLOTS, 2))[:, disp.slot_idx].permute(1, 0, 2, 3)
-    assert torch.allclose(p_d - p_a, last[:, :, None] * disp.pos_scale, atol=1e-5) and torch.equal(l_d, l_a)
+    raw = gp.ComponentWorldModel(**{**bounded.init_args, "bounded": False})
+    with torch.no_grad():
+        for wm in (bounded, raw):  # output weights grown large, as training can grow them
+            wm.w2.mul_(100), wm.b2.mul_(100)
+    L, R, N = gp.ComponentWorldModel.LOGIT_BOUND, envs.ROOM_HALF, envs.N_SLOTS
+    g = torch.Generator().manual_seed(0)
+    for scale in (1.0, 1e2, 1e4, 1e6):
+        x, a = torch.randn(32, 6, envs.OBS_DIM, generator=g) * scale, torch.randint(0, 9, (32, 5), generator=g)
+        y = x.clone()  # the same input window, an output window inside the room with 0/1 masks
+        y[:, 4:] = torch.rand(32, 2, envs.OBS_DIM, generator=g) * 2 - 1
+        y[:, 4:, 2 * N:3 * N] = (y[:, 4:, 2 * N:3 * N] > 0).float()
+        with torch.no_grad():
+            (pos, logit), loss = bounded(x, a), bounded.loss(y, a)
+        assert pos.abs().max() <= R and logit.abs().max() <= L and torch.isfinite(loss).all()
+        assert loss.max() <= 2 * 2 * (2 * (2 * R) ** 2 + L + math.log(2))  # τ_out = 2 frames, S <= 2 agents
+    with torch.no_grad():
+        raw_pos, raw_logit = raw(x, a)
+    assert raw_pos.abs().max() > R and raw_logit.abs().max() > L  # what the bound prevents
+
+
+def test_bounded_displacement_of_zero_copies_the_last_position():
+    """d = 0 predicts the last input frame's position, as the unbounded displacement does."""
+    env = envs.PlayroomEnv()
+    wm = tiny_model(env)
+    with torch.no_grad():
+        wm.w2.zero_(), wm.b2.zero_()  # every output 0: d = 0, logit 0
+        x, a = torch.rand(3, 6, envs.OBS_DIM) * 1.4 - 0.7, torch.randint(0, 9, (3, 5))  # positions within ±0.7
+        pos, logit = wm(x, a)
+    last = x[:, 3, :2 * envs.N_SLOTS].unflatten(-1, (envs.N_SLOTS, 2))[:, wm.slot_idx].permute(1, 0, 2, 3)
+    assert torch.allclose(pos, last[:, :, None].expand_as(pos) * wm.pos_scale, atol=1e-5) and not logit.any()
 
 
 def test_printed_rewards_are_eq6_per_window_stored_at_collection_one_update_per_step(tmp_path, monkeypatch):
