@@ -5,9 +5,10 @@ A curious agent at the centre of the Playroom (envs.py) rotates its gaze; a worl
 LSTM component per behaviour group I_k learns to predict the agents it sees; a DQN controller is
 rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential moving average of θ_new:
 Eq. 5 started at θ_old = θ_0 (--theta-old mixture: Eq. 4's mixture of θ_1..θ_k, without θ_0's remnant).
-By default that progress is averaged per group before it is credited, and replayed
-windows are credited under the current averages (--group-rate, --q-reward; not in the paper, the README
-shows why); --preset printed runs Algorithm 1 as printed (PRESETS lists what it changes).
+By default that progress is averaged per group before it is credited (--group-rate), and the DQN replays
+every window with its reward recomputed under the signal's current state, for every signal alike
+(--q-reward; neither is in the paper, the README shows why); --preset printed runs Algorithm 1 as printed
+(PRESETS lists what it changes).
 
 Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, ~90 s on a laptop)
      python gamma_progress.py --animate reaching --seed 1 --gif
@@ -69,20 +70,23 @@ class Config:
     q_nstep: int = arg(1, "n-step DQN return (1: the one-step DQN of Algorithm 1; not in the paper)")
     target_every: int = arg(250, "DQN updates between syncs of the target Q-network (Mnih et al. 2015)")
     eps_start: float = arg(1.0, "ε-greedy(Q_φ, ε) of Algorithm 1: initial ε")
-    eps_end: float = arg(0.05, "ε-greedy: final ε (the floor of both schedules)")
+    eps_end: float = arg(0.05, "ε-greedy: final ε (the floor of both schedules; printed: 0, Algorithm 1 states none)")
     eps_decay: float = arg(0.2, "ε-greedy: fraction of the run over which ε falls linearly (our schedule)")
-    eps_per_step: float = arg(0.0, "Algorithm 1's ε <- ε - this per env step, floored at --eps-end (printed: 0.0001); "
-                                   "0: the --eps-decay schedule")
+    eps_per_step: float = arg(0.0, "Algorithm 1's ε <- ε - this per env step, floored at --eps-end (printed: 0.0001, "
+                                   "floor 0); 0: the --eps-decay schedule")
     absolute_pos: bool = arg(False, "the world model predicts absolute positions (default: displacements from the "
                                     "last input frame, our choice; Appendix E is missing)")
-    q_reward: str = arg("current", "with --group-rate > 0, the DQN replays a window with its reward Σ_k f_k ρ_k under "
-                                   "the current ρ (current) or as stored when it was collected (stored, Algorithm 1)",
-                        choices=("current", "stored"))
+    bounded: bool = arg(True, "bounded world-model outputs (not in the paper, see the README): positions squashed into "
+                              "the room by tanh, mask logits soft-clipped to ±10 (--no-bounded: raw linear outputs)")
+    q_reward: str = arg("current", "the DQN replays a window with its reward recomputed by the signal's score under its "
+                                   "current state, over the same running RMS (current; every signal alike), or as "
+                                   "stored when it was collected (stored, Algorithm 1)", choices=("current", "stored"))
     reward_mask_weight: float = arg(1.0, "weight of the mask cross-entropy inside the L of the progress reward "
                                          "(1: the paper's L; 0: positions only)")
     reward_norm: float = arg(1e-3, "divide rewards by their running RMS, an EMA of this rate per step (0: off; "
                                    "not in the paper)")
-    prefill: int = arg(500, "uniform random steps before the first update")
+    prefill: int = arg(500, "uniform random steps before the first update (0: the first update comes with the first "
+                            "complete window, τ_in + τ_out observations, as in Algorithm 1; not in the paper)")
     eval_every: int = arg(1000, "steps between evaluations (validation loss L_μ of Section 6, attention) "
                                 "and checkpoints")
     val_episodes: int = arg(8, "validation trajectories μ per behaviour (Section 6)")
@@ -95,18 +99,21 @@ class Config:
     quiet: bool = arg(False, "no progress bar")
     gif: bool = arg(False, "save a first-person + top-down GIF of the learned policy at the end")
     preset: str = arg("", "'paper': the paper's scale; 'printed': Algorithm 1 as printed; 'printed,paper' both "
-                          "(flags given explicitly still win)")
+                          "(flags given explicitly still win, --no-X included)")
 
 
 PRESETS = {
     # Paper scale: Figure 3 evaluates every 5000 steps; the total is in the missing Appendix E (our choice).
     "paper": dict(steps=200_000, eval_every=5000, hidden=128, update_every=1),
     # Algorithm 1 as printed: Eq. 6 per window (no per-group averaging), the reward stored when the
-    # window is collected, no reward normalisation, M = 1 world-model and DQN update per env step,
-    # ε <- ε - 0.0001 per step, absolute positions. Unseen inputs stay zero-filled (Section 5's model
-    # predictions need the future actions the MLP sees, which Appendix E does not say how to fill).
-    "printed": dict(group_rate=0.0, q_reward="stored", reward_norm=0.0, update_every=1, updates=1,
-                    eps_per_step=1e-4, absolute_pos=True),
+    # window is collected, no reward normalisation, M = 1 world-model and DQN update per env step from
+    # the first complete window on (no prefill), ε <- ε - 0.0001 per step with no floor (none is printed;
+    # ε stays at 0 from step 10,000), absolute positions, raw (unbounded) outputs. Unseen inputs stay
+    # zero-filled: the paper fills them with the model's own prediction c̃, but does not say whether a
+    # replayed window keeps the c̃ of the model that collected it or gets the current model's (Appendix E
+    # is missing); not implemented.
+    "printed": dict(group_rate=0.0, q_reward="stored", reward_norm=0.0, update_every=1, updates=1, prefill=0,
+                    eps_per_step=1e-4, eps_end=0.0, absolute_pos=True, bounded=False),
 }
 
 # -- world model (Section 5) ----------------------------------------------------------------------
@@ -132,19 +139,27 @@ class ComponentWorldModel(nn.Module):
     n_slots: N agent slots of x_ext; obs_dim: D = 3 N + |x_aux| + |x_ego| (split_obs's layout).
     pos_scale: multiplies the observation's positions (the room's half side: metres); n_actions: the
       controller's discrete actions, fed one-hot. displacement: positions are predicted as offsets from
-      the last input frame (default) or absolute.
+      the last input frame (default) or absolute. bounded (default; not in the paper): positions lie in
+      (-pos_scale, pos_scale), where the observation's positions lie in (-1, 1) (the room), and mask
+      logits in (-LOGIT_BOUND, LOGIT_BOUND), on any input, so no loss can grow without bound.
     forward(x, a): x (B, τ_in + τ_out, D) observation windows, a (B, τ_in + τ_out - 1) int64 actions
       (a[:, j] leads from x[:, j] to x[:, j + 1]). Returns positions (K, B, τ_out, S, 2), in the
       observation's units times pos_scale, and mask logits (K, B, τ_out, S) for x[:, τ_in:].
     loss(x, a) -> (K, B): Section 5's L per component and window.
     """
 
+    # L of the soft clip L tanh(z / L) on the mask logits: a wrong mask costs at most ~L = 10 nats per agent
+    # and frame, and the clip's floor, log(1 + e^-L) = 4.5e-5 per agent and frame, is under 1% of the
+    # smallest loss our tables report (0.027 per window, chasing: 2 agents x 2 frames).
+    LOGIT_BOUND = 10.0
+
     def __init__(self, groups, n_slots, obs_dim, tau_in, tau_out, hidden=64, *, pos_scale, n_actions,
-                 displacement=True):
+                 displacement=True, bounded=True):
         super().__init__()
         self.init_args = dict(groups=groups, n_slots=n_slots, obs_dim=obs_dim, tau_in=tau_in, tau_out=tau_out,
-                              hidden=hidden, pos_scale=pos_scale, n_actions=n_actions, displacement=displacement)
-        self.displacement = displacement
+                              hidden=hidden, pos_scale=pos_scale, n_actions=n_actions, displacement=displacement,
+                              bounded=bounded)
+        self.displacement, self.bounded = displacement, bounded
         K, S = len(groups), max(len(g) for g in groups)
         idx = torch.tensor([g + [g[0]] * (S - len(g)) for g in groups])  # (K, S) padded with a real slot
         self.register_buffer("slot_idx", idx)
@@ -198,12 +213,18 @@ class ComponentWorldModel(nn.Module):
         z = torch.cat([self.lstm(inp), future.expand(K, -1, -1)], -1)  # (K, B, H + (τ_out-1)·A)
         z = torch.relu(torch.baddbmm(self.b1, z, self.w1))
         y = torch.baddbmm(self.b2, z, self.w2).unflatten(-1, (self.tau_out, -1, 3))  # (K, B, τ_out, S, 3)
-        if not self.displacement:
-            return y[..., :2] * self.pos_scale, y[..., 2]
+        d, logit = y[..., :2], y[..., 2]  # (K, B, τ_out, S, 2), (K, B, τ_out, S)
         # Positions are predicted as a displacement from the last input frame's (masked) position: our
         # choice (Appendix E is missing); it lets the LSTM spend its capacity on motion, not on copying.
-        last = inp[:, :, -1, :2 * S].unflatten(-1, (S, 2))[:, :, None]  # (K, B, 1, S, 2)
-        return (last + y[..., :2]) * self.pos_scale, y[..., 2]
+        last = inp[:, :, -1, :2 * S].unflatten(-1, (S, 2))[:, :, None] if self.displacement else 0.0  # (K, B, 1, S, 2)
+        if not self.bounded:  # raw linear outputs
+            return (last + d) * self.pos_scale, logit
+        # Bounded (our choice, not in the paper): tanh keeps positions in the room however far the input lies
+        # from anything trained on; the displacement is added before the squash (d = 0 still copies the last
+        # position). The mask logits are soft-clipped to ±L, so a confident wrong mask costs at most ~L.
+        u = torch.atanh(last.clamp(-0.999, 0.999)) if self.displacement else 0.0  # the last position, unsquashed
+        L = self.LOGIT_BOUND
+        return torch.tanh(u + d) * self.pos_scale, L * torch.tanh(logit / L)
 
     def targets(self, x):
         """Ground truth for the output window: positions (K, B, τ_out, S, 2) scaled, masks (K, B, τ_out, S)."""
@@ -248,17 +269,15 @@ class Signal:
     a (B, W - 1) int64 actions, a[:, j] leading from x[:, j] to x[:, j + 1]; every reward is (B,).
 
     reward(x, a)     the reward of freshly collected windows; may update running statistics.
-    score(x, a)      the reward of replayed windows under the signal's current state; no side effects.
+    score(x, a)      the reward of replayed windows under the signal's current state; no side effects
+                     (with --q-reward current the DQN's reward for every replayed window, whatever the signal).
     before_update()  just before each world-model step θ_new <- θ_new - η_ω ∇L(θ_new, b_j).
     update(x, a)     just after it, on the same batch b_j (γ-Progress: Eq. 5).
     trains_controller  False: the controller is never trained and the gaze stays uniform (Random).
-    rescores_replay    True: with --q-reward current the DQN replays a window with score(x, a)
-                       instead of the reward stored when it was collected.
     state_dict() / load_state_dict(state)  the signal's state, as plain data, for checkpoints.
     """
 
     trains_controller = True
-    rescores_replay = False
 
     def reward(self, x, a):
         return self.score(x, a)
@@ -299,10 +318,6 @@ class GammaProgress(Signal):
         self.mixture, self.k = mixture, 0  # k: world-model updates so far
         self.group_rate = group_rate
         self.rho = world_model.slot_valid.new_zeros(len(world_model.slot_valid))  # ρ_k (K,), on the model's device
-
-    @property
-    def rescores_replay(self):
-        return self.group_rate > 0  # ρ moves; a window's f_k does not
 
     @torch.no_grad()
     def progress(self, x, a):
@@ -440,7 +455,7 @@ class Replay:
         """n-step DQN transitions j = end - 1: s = x_{j-1:j+1}, a_j, r (B, n) = r_j..r_{j+n-1},
         s' = x_{j+n-1:j+n+1} (flattened pairs; ends + n - 1 <= self.n)."""
         j = ends - 1
-        s = np.concatenate([self.obs[j - 1], self.obs[j]], 1)
+        s = np.concatenate([self.obs[np.maximum(j - 1, 0)], self.obs[j]], 1)  # at j = 0 the controller saw obs 0 twice
         s_next = np.concatenate([self.obs[j + n - 1], self.obs[j + n]], 1)
         return s, self.act[j], self.rew[j[:, None] + np.arange(n)], s_next
 
@@ -482,7 +497,7 @@ def gamma_signal(world_model, cfg):
 
 
 def epsilon(cfg, t):
-    if cfg.eps_per_step:  # Algorithm 1: ε <- ε - 0.0001 at every step (the floor is our choice)
+    if cfg.eps_per_step:  # Algorithm 1: ε <- ε - 0.0001 at every step (floored at --eps-end: printed 0)
         return max(cfg.eps_start - cfg.eps_per_step * t, cfg.eps_end)
     frac = min(t / max(cfg.eps_decay * cfg.steps, 1.0), 1.0)
     return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
@@ -500,7 +515,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
         action = run.act(epsilon(cfg, t))
         obs, _, _, _, info = run.env.step(action)
         buf.add(obs, action, info["visible_quadrant"])
-        if buf.n >= max(cfg.prefill, W + cfg.q_nstep) and buf.n % cfg.update_every == 0:
+        # the first window x_{0:W} is complete at obs W - 1 (Algorithm 1 updates from then on; --prefill waits)
+        if buf.n >= max(cfg.prefill, W - 2 + cfg.q_nstep) and buf.n % cfg.update_every == 0:
             # c = L(θ_new) - L(θ_old) for the windows collected since the last round. The models only
             # change in update rounds, so computing them here in one batch equals computing them per step.
             ends = np.arange(run.rewarded + 1, buf.n + 1)
@@ -519,8 +535,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                 signal.update(x, a)  # γ-Progress: θ_old <- γ θ_old + (1-γ) θ_new (Eq. 5)
                 if signal.trains_controller:  # φ <- DQN(φ, b_j, η_Q)
                     s_j, a_j, r_j, s_next_j = map(run.tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n): as paid
-                    if cfg.q_reward == "current" and signal.rescores_replay:
-                        r_j = run.replayed_rewards(b)  # credited under the current ρ (not in the paper)
+                    if cfg.q_reward == "current":  # every signal: b_j rescored now (not in the paper)
+                        r_j = run.replayed_rewards(b)
                     run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)
                     run.n_q_updates += 1
                     if run.n_q_updates % cfg.target_every == 0:
@@ -560,7 +576,7 @@ class Run:
         self.val = validation_windows(env, cfg)  # Section 6's μ
         self.reward_scale = RewardScale(cfg.reward_norm)
         self.metrics, self.n_q_updates, self.wm_loss, self.q_loss = [], 0, float("nan"), float("nan")
-        self.rewarded = self.buf.window - 1  # rewards are known for windows ending at obs <= rewarded
+        self.rewarded = self.buf.window - 2  # rewards are known for windows ending at obs <= rewarded (none yet)
         if cfg.resume and os.path.exists(self.ckpt_path):
             self.resume(torch.load(self.ckpt_path, weights_only=False))
         else:
@@ -585,7 +601,8 @@ class Run:
         """b_j ~ B: cfg.batch window ends, uniform over the buffer (its last cfg.buffer steps if set), each
         with the cfg.q_nstep steps after it in the buffer."""
         cfg, buf = self.cfg, self.buf
-        lo = max(buf.window, buf.n - cfg.buffer + 1) if cfg.buffer else buf.window
+        first = buf.window - 1  # the first window ends at obs W - 1
+        lo = max(first, buf.n - cfg.buffer + 1) if cfg.buffer else first
         return self.rng.integers(lo, buf.n + 2 - cfg.q_nstep, cfg.batch)
 
     def check_finite(self, loss):
@@ -646,7 +663,7 @@ def world_model(env, cfg):
     """θ_new for the Playroom env: one component per behaviour group I_k of env.groups."""
     return ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, cfg.tau_in, cfg.tau_out, cfg.hidden,
                                pos_scale=envs.ROOM_HALF, n_actions=int(env.action_space.n),
-                               displacement=not cfg.absolute_pos)
+                               displacement=not cfg.absolute_pos, bounded=cfg.bounded)
 
 
 def run_dir(cfg):
@@ -821,8 +838,8 @@ def parse_config(argv=None, config_cls=Config, presets=PRESETS, description=__do
     for f in dataclasses.fields(config_cls):
         flag, meta = "--" + f.name.replace("_", "-"), dict(f.metadata)
         meta["help"] += f" (default: {f.default!r})"
-        if f.type in (bool, "bool"):
-            p.add_argument(flag, action="store_true", default=argparse.SUPPRESS, **meta)
+        if f.type in (bool, "bool"):  # --X and --no-X: either, given, wins over a preset
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS, **meta)
         else:
             p.add_argument(flag, type=type(f.default), default=argparse.SUPPRESS, **meta)
     given = vars(p.parse_args(argv))

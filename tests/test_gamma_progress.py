@@ -2,6 +2,7 @@
 on validation cases, the end-to-end run (outputs, resume, determinism) and bad input."""
 import csv
 import dataclasses
+import math
 import os
 import re
 import subprocess
@@ -250,28 +251,23 @@ def test_replay_n_step_transitions_take_n_rewards_and_the_state_n_steps_on():
     assert buf.transitions(np.array([4]))[2].shape == (1, 1)
 
 
-@pytest.mark.parametrize("q_reward", ["current", "stored"])
-def test_dqn_replays_rewards_under_the_current_rho_or_as_stored(tmp_path, monkeypatch, q_reward):
-    seen = []
-    real_score, real_update = gp.GammaProgress.score, gp.dqn_update
+def test_the_first_update_comes_with_the_first_complete_window(tmp_path, monkeypatch):
+    """With --prefill 0 the first round (reward, world-model and DQN update) comes at obs τ_in + τ_out - 1, the
+    first moment a whole window x_{0:τ_in+τ_out} exists (Algorithm 1), and its batch holds that window only."""
+    rounds, sample = [], gp.Run.sample_batch
 
-    def score(self, x, a):
-        out = real_score(self, x, a)
-        seen.append(("score", out.clone()))
-        return out
+    def spy(run):
+        ends = sample(run)
+        rounds.append((run.buf.n, ends.copy()))
+        return ends
 
-    def update(q, q_target, opt, s, a, r, s_next, discount):
-        seen.append(("dqn", r.clone()))
-        return real_update(q, q_target, opt, s, a, r, s_next, discount)
-
-    monkeypatch.setattr(gp.GammaProgress, "score", score)
-    monkeypatch.setattr(gp, "dqn_update", update)
-    gp.train(small_cfg(tmp_path, steps=300, q_reward=q_reward, reward_norm=0.0))
-    dqn = [i for i, (kind, _) in enumerate(seen) if kind == "dqn"]
-    assert len(dqn) > 10
-    for i in dqn:  # in "current" mode the DQN's reward is the score computed just before it, on b_j
-        replayed = seen[i - 1][0] == "score" and torch.equal(seen[i - 1][1], seen[i][1][:, 0])
-        assert replayed == (q_reward == "current")
+    monkeypatch.setattr(gp.Run, "sample_batch", spy)
+    cfg = small_cfg(tmp_path, steps=12, prefill=0, update_every=1, eval_every=12, batch=4)
+    gp.train(cfg)
+    W = cfg.tau_in + cfg.tau_out
+    assert rounds[0][0] == W - 1 and set(rounds[0][1]) == {W - 1}
+    assert [n for n, _ in rounds] == list(range(W - 1, cfg.steps + 1))  # then one round per step
+    assert min(e.min() for _, e in rounds) == W - 1 and all(e.max() <= n for n, e in rounds)
 
 
 def test_end_to_end_outputs_resume_and_determinism(tmp_path):
@@ -438,22 +434,105 @@ def test_preset_printed_composes_with_paper_and_rejects_unknown_names(capsys):
     assert gp.GammaProgress(tiny_model(envs.PlayroomEnv())).group_rate == gp.Config().group_rate
 
 
-def test_printed_epsilon_falls_by_0001_per_step():
+def test_printed_epsilon_falls_by_0001_per_step_to_0():
     cfg = dataclasses.replace(gp.Config(), **gp.PRESETS["printed"])
     assert gp.epsilon(cfg, 0) == 1.0 and gp.epsilon(cfg, 2500) == pytest.approx(0.75)
-    assert gp.epsilon(cfg, 100_000) == cfg.eps_end
+    assert gp.epsilon(cfg, 9_900) == pytest.approx(0.01) and gp.epsilon(cfg, 10_000) == pytest.approx(0.0, abs=1e-12)
+    assert gp.epsilon(cfg, 100_000) == 0.0  # no floor: Algorithm 1 states none
+    assert gp.epsilon(gp.Config(), 100_000) == pytest.approx(0.05)  # our schedule keeps its floor
 
 
-def test_printed_world_model_predicts_absolute_positions():
+@pytest.mark.parametrize("flag", [f.name for f in dataclasses.fields(gp.Config) if f.type in (bool, "bool")])
+def test_every_boolean_flag_has_an_off_switch_that_beats_a_preset(flag, monkeypatch):
+    dash = flag.replace("_", "-")
+    monkeypatch.setitem(gp.PRESETS, "all_on", {flag: True})
+    assert getattr(gp.parse_config(["--preset", "all_on"]), flag) is True
+    assert getattr(gp.parse_config(["--preset", "all_on", f"--no-{dash}"]), flag) is False
+    assert getattr(gp.parse_config([f"--no-{dash}", "--preset", "all_on"]), flag) is False  # wherever it stands
+    monkeypatch.setitem(gp.PRESETS, "all_off", {flag: False})
+    assert getattr(gp.parse_config(["--preset", "all_off", f"--{dash}"]), flag) is True
+
+
+def test_preset_printed_with_no_absolute_pos_predicts_displacements():
+    cfg = gp.parse_config(["--preset", "printed", "--no-absolute-pos"])
+    assert not cfg.absolute_pos and cfg.group_rate == 0.0  # the rest of the preset stays
+    assert gp.world_model(envs.PlayroomEnv(), cfg).displacement
+    assert not gp.world_model(envs.PlayroomEnv(), gp.parse_config(["--preset", "printed"])).displacement
+
+
+def test_printed_first_update_comes_at_the_first_complete_window(tmp_path, monkeypatch):
+    """--preset printed: no prefill; the first round comes when τ_in + τ_out observations exist."""
+    firsts, sample = [], gp.Run.sample_batch
+    monkeypatch.setattr(gp.Run, "sample_batch", lambda run: firsts.append(run.buf.n + 1) or sample(run))
+    flags = ["--preset", "printed", "--steps", "20", "--eval-every", "20", "--val-episodes", "1", "--val-len", "8",
+             "--hidden", "8", "--q-hidden", "16", "--batch", "4", "--threads", "1", "--quiet", "--out", str(tmp_path)]
+    cfg = gp.parse_config(flags)
+    gp.train(cfg)
+    assert firsts[0] == cfg.tau_in + cfg.tau_out  # observations obs[0..n] when the first batch is drawn
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+def test_printed_world_model_predicts_absolute_positions(bounded):
+    """Displacement and absolute outputs of the same weights differ by the last input position: added to the
+    output (unbounded) or to its atanh before the squash (bounded)."""
+    env = envs.PlayroomEnv()
+    ref = tiny_model(env)
+    disp = gp.ComponentWorldModel(**{**ref.init_args, "bounded": bounded})
+    absolute = gp.ComponentWorldModel(**{**disp.init_args, "displacement": False})
+    disp.load_state_dict(ref.state_dict()), absolute.load_state_dict(ref.state_dict())  # the same weights
+    x, a = torch.rand(3, 6, envs.OBS_DIM) * 0.9, torch.randint(0, 9, (3, 5))
+    with torch.no_grad():
+        (p_d, l_d), (p_a, l_a) = disp(x, a), absolute(x, a)
+    last = x[:, 3, :2 * envs.N_SLOTS].unflatten(-1, (envs.N_SLOTS, 2))[:, disp.slot_idx].permute(1, 0, 2, 3)
+    last = last[:, :, None].expand_as(p_d)
+    if bounded:
+        assert torch.allclose(torch.atanh(p_d / disp.pos_scale) - torch.atanh(p_a / disp.pos_scale), torch.atanh(last),
+                              atol=1e-4)
+    else:
+        assert torch.allclose(p_d - p_a, last * disp.pos_scale, atol=1e-5)
+    assert torch.equal(l_d, l_a)
+
+
+@pytest.mark.parametrize("displacement", [True, False])
+def test_bounded_outputs_stay_in_the_room_on_inputs_of_any_magnitude(displacement):
+    """Positions within ±pos_scale (the room: the observation's positions lie in (-1, 1)) and mask logits within
+    ±LOGIT_BOUND on random inputs up to 1e6 times the observations' scale, so the loss of a window stays under
+    τ_out S ((2 · 2 pos_scale)² + L + log 2); the unbounded model (--no-bounded) leaves both ranges."""
     env = envs.PlayroomEnv()
     torch.manual_seed(0)
-    disp = tiny_model(env)
+    bounded = gp.ComponentWorldModel(env.groups, envs.N_SLOTS, envs.OBS_DIM, 4, 2, 16, pos_scale=envs.ROOM_HALF,
+                                     n_actions=9, displacement=displacement)
     torch.manual_seed(0)
-    absolute = gp.ComponentWorldModel(**{**disp.init_args, "displacement": False})  # the same weights
-    x, a = torch.rand(3, 6, envs.OBS_DIM), torch.randint(0, 9, (3, 5))
-    (p_d, l_d), (p_a, l_a) = disp(x, a), absolute(x, a)
-    last = x[:, 3, :2 * envs.N_SLOTS].unflatten(-1, (envs.N_SLOTS, 2))[:, disp.slot_idx].permute(1, 0, 2, 3)
-    assert torch.allclose(p_d - p_a, last[:, :, None] * disp.pos_scale, atol=1e-5) and torch.equal(l_d, l_a)
+    raw = gp.ComponentWorldModel(**{**bounded.init_args, "bounded": False})
+    with torch.no_grad():
+        for wm in (bounded, raw):  # output weights grown large, as training can grow them
+            wm.w2.mul_(100), wm.b2.mul_(100)
+    L, R, N = gp.ComponentWorldModel.LOGIT_BOUND, envs.ROOM_HALF, envs.N_SLOTS
+    g = torch.Generator().manual_seed(0)
+    for scale in (1.0, 1e2, 1e4, 1e6):
+        x, a = torch.randn(32, 6, envs.OBS_DIM, generator=g) * scale, torch.randint(0, 9, (32, 5), generator=g)
+        y = x.clone()  # the same input window, an output window inside the room with 0/1 masks
+        y[:, 4:] = torch.rand(32, 2, envs.OBS_DIM, generator=g) * 2 - 1
+        y[:, 4:, 2 * N:3 * N] = (y[:, 4:, 2 * N:3 * N] > 0).float()
+        with torch.no_grad():
+            (pos, logit), loss = bounded(x, a), bounded.loss(y, a)
+        assert pos.abs().max() <= R and logit.abs().max() <= L and torch.isfinite(loss).all()
+        assert loss.max() <= 2 * 2 * (2 * (2 * R) ** 2 + L + math.log(2))  # τ_out = 2 frames, S <= 2 agents
+    with torch.no_grad():
+        raw_pos, raw_logit = raw(x, a)
+    assert raw_pos.abs().max() > R and raw_logit.abs().max() > L  # what the bound prevents
+
+
+def test_bounded_displacement_of_zero_copies_the_last_position():
+    """d = 0 predicts the last input frame's position, as the unbounded displacement does."""
+    env = envs.PlayroomEnv()
+    wm = tiny_model(env)
+    with torch.no_grad():
+        wm.w2.zero_(), wm.b2.zero_()  # every output 0: d = 0, logit 0
+        x, a = torch.rand(3, 6, envs.OBS_DIM) * 1.4 - 0.7, torch.randint(0, 9, (3, 5))  # positions within ±0.7
+        pos, logit = wm(x, a)
+    last = x[:, 3, :2 * envs.N_SLOTS].unflatten(-1, (envs.N_SLOTS, 2))[:, wm.slot_idx].permute(1, 0, 2, 3)
+    assert torch.allclose(pos, last[:, :, None].expand_as(pos) * wm.pos_scale, atol=1e-5) and not logit.any()
 
 
 def test_printed_rewards_are_eq6_per_window_stored_at_collection_one_update_per_step(tmp_path, monkeypatch):
@@ -471,12 +550,13 @@ def test_printed_rewards_are_eq6_per_window_stored_at_collection_one_update_per_
     monkeypatch.setattr(gp.GammaProgress, "update", lambda self, *a: updates.append(1) or real_update(self, *a))
     cfg = dataclasses.replace(small_cfg(tmp_path, steps=300), **gp.PRESETS["printed"])
     gp.train(cfg)
-    assert all(n == 1 for n, _, _ in calls[1:])  # one window per env step, rewarded when it is collected
+    W = cfg.tau_in + cfg.tau_out
+    assert cfg.prefill == 0 and all(n == 1 for n, _, _ in calls)  # one window per env step, rewarded when collected
     assert all(torch.allclose(out, want, atol=1e-6) for _, out, want in calls)
-    assert len(updates) == cfg.steps - cfg.prefill + 1  # one world-model update per env step
+    assert len(updates) == len(calls) == cfg.steps - (W - 1) + 1  # one world-model update per env step from obs W - 1
     stored = torch.load(os.path.join(tmp_path, "run", "checkpoint.pt"), weights_only=False)["buffer"]["rew"]
     rewards = torch.cat([out for _, out, _ in calls]).numpy()
-    assert np.allclose(stored[cfg.prefill - 1:cfg.steps], rewards[-(cfg.steps - cfg.prefill + 1):])  # not rescaled
+    assert np.allclose(stored[W - 2:cfg.steps], rewards)  # every window's reward, not rescaled
 
 
 # -- the core pieces copy out alone ---------------------------------------------------------------------
