@@ -8,6 +8,7 @@ the kind of machine that recorded them (tests/golden.json names it) and skipped 
 import csv
 import json
 import os
+import platform
 
 import pytest
 import torch
@@ -19,7 +20,15 @@ import rwm
 
 GOLDEN = os.path.join(os.path.dirname(__file__), "golden.json")
 RECORD = os.environ.get("GOLDEN_RECORD") == "1"
-MACHINE = f"torch {torch.__version__}, {torch.backends.cpu.get_cpu_capability()}"
+def cpu_model():
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+    except OSError:
+        return platform.processor()
+
+
+MACHINE = f"torch {torch.__version__}, {torch.backends.cpu.get_cpu_capability()}, {cpu_model()}"
 TIMING = {"steps_per_s", "steps_per_cpu_s", "sps", "ups", "wall", "wall_s", "run_dir"}
 
 AWML_TINY = ["--steps", "240", "--prefill", "60", "--eval-every", "120", "--val-episodes", "1", "--val-len", "8",
