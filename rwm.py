@@ -76,6 +76,8 @@ class Config:
                         "candidates of 3.1.2); ablations: uniform or greedy (highest s_n, Eq. 11)")
     steps: int = _arg(30_000, "env steps of acting (and training, for --chooser learned); 0: evaluate only")
     max_steps: int = _arg(3000, "env steps per episode (the time budget of Table 1)")
+    world_width: int = _arg(32, "VoxelMine world of W x 32 x W blocks (32: Table 1's; wider worlds make far "
+                            "candidates cost long walks, where the high level's choice matters more)")
     seed: int = _arg(0, "seeds numpy, torch and the training episodes")
     eval_episodes: int = _arg(200, "Table 1 evaluation episodes after the run (worlds eval_seed ..); 0: none")
     eval_seed: int = _arg(envs.EVAL_WORLDS_START, "first evaluation world (>= 900,000: training worlds "
@@ -1591,6 +1593,11 @@ METRIC_FIELDS = ("episode", "env_step", "hl_step", "updates", "return", "length"
 TIMING_FIELDS = ("sps", "wall")  # the only columns that differ between two runs of one seed
 
 
+def world_size(cfg):
+    """VoxelMine's (W, H, D) for cfg.world_width."""
+    return (cfg.world_width, 32, cfg.world_width)
+
+
 def validate(cfg):
     """Clear errors for impossible configs before any work."""
     for what, value, allowed in (("task", cfg.task, envs.VOXELMINE_TASKS), ("chooser", cfg.chooser, CHOOSERS),
@@ -1599,6 +1606,8 @@ def validate(cfg):
         if value not in allowed:
             raise ValueError(f"unknown {what} {value!r}; allowed: {', '.join(allowed)}")
     envs.check_eval_worlds(cfg.eval_seed, "eval_seed")
+    if cfg.world_width < 16:
+        raise ValueError(f"world_width must be >= 16 (VoxelMine's smallest world), got {cfg.world_width}")
     if cfg.steps < 0 or cfg.eval_episodes < 0 or cfg.fig_every < 0:
         raise ValueError("steps, eval_episodes and fig_every must be >= 0")
     if min(cfg.max_steps, cfg.batch_size, cfg.seq_len, cfg.horizon, cfg.ckpt_every, cfg.train_every,
@@ -1695,7 +1704,7 @@ class Run:
         self.hl = HighLevel(cfg, 2 * self.gcfg.H_b * self.gcfg.K)
         self.opts = make_optimisers(self.hl, cfg)
         self.hls = HighLevelSteps(REPLAY_SIZE, self.rng)
-        self.env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps)
+        self.env = gym.make(envs.VOXELMINE_ID, task=cfg.task, max_steps=cfg.max_steps, size=world_size(cfg))
         self.learner = (LowLevelLearner(self.env.observation_space, cfg, cfg.seed)
                         if cfg.low_level == "learned" else None)
         self.n = {"episode": 0, "env_step": 0, "hl_step": 0, "updates": 0, "wall": 0.0}
@@ -1771,11 +1780,12 @@ def evaluate_run(cfg, hl, run_dir, trained_steps, learner=None):
                      low_level=low_level(cfg, learner, learn=False), seed=seed)
     t = time.time()
     ev = envs.evaluate(agent, "diamond", cfg.eval_episodes, cfg.eval_seed, cfg.max_steps,
-                       end_on_success=False)
+                       end_on_success=False, size=world_size(cfg))
     out = {"agent": "rwm", "chooser": cfg.chooser, "seed": cfg.seed, "steps": cfg.steps,
            "trained_steps": trained_steps, "frontier": cfg.frontier, "ore_reflex": cfg.ore_reflex,
            "lava_rule": cfg.lava_rule, "low_level": cfg.low_level, "episodes": cfg.eval_episodes,
            "seeds": [cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes - 1], "max_steps": cfg.max_steps,
+           **({"world_width": cfg.world_width} if cfg.world_width != 32 else {}),
            "wall_s": time.time() - t, "table1": envs.ladder_metrics(ev["per_episode"]),
            "death_causes": dict(collections.Counter(e["death_cause"] for e in ev["per_episode"]
                                                     if e["died"])),
@@ -1840,8 +1850,10 @@ def table_rows(evals):
             rules = "" if learned_low or (e["ore_reflex"] and e["lava_rule"]) else (
                 " (no " + " / no ".join(r for r, on in (("ore reflex", e["ore_reflex"]),
                                                         ("lava rule", e["lava_rule"])) if not on) + ")")
+            width = e.get("world_width", 32)
             label = (f"RWM {e['chooser']}{', learned low level' if learned_low else ''}"
-                     f"{'' if e['frontier'] == 'unknown' else ', Eq. 8 printed'}{rules}")
+                     f"{'' if e['frontier'] == 'unknown' else ', Eq. 8 printed'}"
+                     f"{'' if width == 32 else f', {width}-wide world'}{rules}")
             budget = e["steps"] if e["chooser"] == "learned" or learned_low else 0
         else:
             label, budget = e["agent"], e.get("steps", 0)

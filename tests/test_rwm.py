@@ -456,3 +456,18 @@ def test_training_stops_at_exactly_the_asked_env_steps(tmp_path):
     assert int(rows[-1]["env_step"]) == 90 and int(rows[-1]["length"]) < 60  # the last episode was cut
     ev = json.load(open(os.path.join(tmp_path, "cut", "eval.json")))
     assert ev["trained_steps"] == 90
+
+
+def test_world_width_reaches_training_and_evaluation_worlds_and_labels_the_row(tmp_path, monkeypatch):
+    sizes, reset = [], envs.VoxelMineEnv.reset
+
+    def spy(self, *, seed=None, options=None):
+        sizes.append(tuple(self.size))
+        return reset(self, seed=seed, options=options)
+    monkeypatch.setattr(envs.VoxelMineEnv, "reset", spy)
+    rwm.main(["--steps", "60", "--world-width", "20", "--out", str(tmp_path), "--name", "w"] + TINY)
+    assert sizes and set(sizes) == {(20, 32, 20)}  # the training episode and the evaluation episode
+    ev = json.load(open(os.path.join(tmp_path, "w", "eval.json")))
+    assert ev["world_width"] == 20 and rwm.table_rows([ev])[0]["label"] == "RWM learned, 20-wide world"
+    with pytest.raises(ValueError, match="world_width"):
+        rwm.validate(rwm.Config(world_width=8))
