@@ -237,13 +237,14 @@ def run_one(cfg):
 SWEEP_PRESETS = {  # quick: 2 animate behaviours, deterministic, 3 seeds, reduced steps; full: the paper's 8 behaviours
     # (4 animate x deterministic/stochastic, Table 2's denominators) at laptop scale; paper: its 10 seeds and steps
     "quick": dict(methods=METHODS, worlds=("mixture", "noise"), animates=("chasing", "reaching"), variants=("det",),
-                  seeds=3, steps=10_000),
+                  seeds=3, random_seeds=3, steps=10_000),
     "full": dict(methods=METHODS, worlds=("mixture", "noise"), animates=envs.ANIMATE, variants=("det", "stoch"),
-                 seeds=3, steps=gp.Config.steps),
+                 seeds=3, random_seeds=10, steps=gp.Config.steps),
     "paper": dict(methods=METHODS, worlds=("mixture", "noise"), animates=envs.ANIMATE, variants=("det", "stoch"),
-                  seeds=10, steps=gp.PRESETS["paper"]["steps"]),
+                  seeds=10, random_seeds=10, steps=gp.PRESETS["paper"]["steps"]),
 }
-SWEEP_FLAGS = ("methods", "worlds", "animates", "variants", "seeds", "steps")  # each overrides its preset value
+SWEEP_FLAGS = ("methods", "worlds", "animates", "variants", "seeds", "random_seeds", "steps")  # each overrides its preset
+# value. Random runs 10 seeds in the full sweep: its spread over them sets Table 2's band (3 seeds is too few for a s.d.)
 
 
 def sweep_out(preset):
@@ -252,11 +253,13 @@ def sweep_out(preset):
     return os.path.join("runs", "baselines", "compare" if preset == "quick" else f"compare_{preset}")
 
 
-def sweep_configs(sweep_dir, methods, worlds, animates, variants, seeds, steps, **overrides):
-    """One Config per method x world x animate x variant x seed, each in <sweep_dir>/<method>/<run>."""
+def sweep_configs(sweep_dir, methods, worlds, animates, variants, seeds, steps, random_seeds=None, **overrides):
+    """One Config per method x world x animate x variant x seed (Random: random_seeds seeds, default `seeds`),
+    each in <sweep_dir>/<method>/<run>."""
     return [Config(method=m, world=w, animate=an, stochastic=v == "stoch", seed=s, steps=steps, out=sweep_dir,
                    **{"threads": 1, "quiet": True, **overrides})  # one thread per worker: workers fill the cores
-            for m in methods for w in worlds for an in animates for v in variants for s in range(seeds)]
+            for m in methods for w in worlds for an in animates for v in variants
+            for s in range(random_seeds or seeds if m == "random" else seeds)]
 
 
 def _done(cfg):
@@ -397,7 +400,7 @@ def load_results(configs):
             summary = json.load(f)
         with open(os.path.join(d, "metrics.csv")) as f:
             rows = list(csv.DictReader(f))
-        seen = np.load(os.path.join(d, "seen.npy"))
+        seen = gp.load_seen(d)
         results.append(dict(method=c.method, world=c.world, behavior=c.animate + ("-stoch" if c.stochastic else ""),
                             seed=c.seed, final_loss=summary[f"final_val_{c.animate}"], ratio=summary["animate_noise_ratio"],
                             inanimate_ratio=animate_inanimate_ratio(seen), share=summary[f"share_q3_{c.animate}"],
@@ -892,6 +895,8 @@ def compare_parser():
     p.add_argument("--variants", nargs="+", choices=("det", "stoch"), help="deterministic and/or stochastic behaviours "
                    "(stochastic runs live in <world>_<animate>_stoch_s<seed>)")
     p.add_argument("--seeds", type=int, help="seeds 0..N-1 per cell")
+    p.add_argument("--random-seeds", type=int, help="seeds 0..N-1 per cell for Random, whose spread sets Table 2's "
+                   "band (default: the preset's, at least --seeds)")
     p.add_argument("--steps", type=int, help="env steps per run")
     p.add_argument("--eval-every", type=int, default=1000, help="steps between evaluations in each run")
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
@@ -911,11 +916,13 @@ def sweep_spec(p, args):
     if args.preset is None and not all(getattr(args, k) for k in ("methods", "worlds", "animates", "seeds", "steps")):
         p.error("give --preset (or --quick, --paper), or all of --methods --worlds --animates --seeds --steps")
     spec = dict(SWEEP_PRESETS[args.preset or "quick"])
-    spec.update({k: getattr(args, k) for k in SWEEP_FLAGS if getattr(args, k)})
+    spec.update({k: getattr(args, k) for k in SWEEP_FLAGS if getattr(args, k) is not None})
     if "random" not in spec["methods"]:
         p.error("the tables are ratios to Random: include 'random' in --methods")
-    if spec["seeds"] < 1 or spec["steps"] < 1 or args.workers < 1:
-        p.error("--seeds, --steps and --workers must be >= 1")
+    if args.random_seeds is None:  # the preset's Random seeds, never fewer than the other methods'
+        spec["random_seeds"] = max(spec["random_seeds"], spec["seeds"]) if args.preset else spec["seeds"]
+    if min(spec["seeds"], spec["random_seeds"], spec["steps"], args.workers) < 1:
+        p.error("--seeds, --random-seeds, --steps and --workers must be >= 1")
     return spec
 
 

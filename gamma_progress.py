@@ -648,15 +648,26 @@ class Run:
         return row
 
     def finish(self):
-        """The summary (summary.json), figures, the attention log (seen.npy) and, with --gif, the policy GIF."""
+        """The summary (summary.json), figures, the attention log (seen.npz) and, with --gif, the policy GIF."""
         summary = summarize(self.cfg, self.metrics, self.buf, self.env)
         plot_run(self.out, self.cfg, self.metrics, self.buf, self.env)
         with open(os.path.join(self.out, "summary.json"), "w") as f:
             json.dump(summary, f, indent=1)
-        np.save(os.path.join(self.out, "seen.npy"), self.buf.seen[1:self.buf.n + 1])
+        save_seen(self.out, self.buf.seen[1:self.buf.n + 1])
         if self.cfg.gif:
             save_policy_gif(os.path.join(self.out, "policy.gif"), self.cfg, self.q, self.device)
         return summary
+
+
+def save_seen(out, seen):
+    """The attention log: the visible quadrant after every step (T,) int8, compressed (gazes repeat, ~5x)."""
+    np.savez_compressed(os.path.join(out, "seen.npz"), seen=seen)
+
+
+def load_seen(out):
+    """The attention log of run folder `out` (runs written before compression hold seen.npy)."""
+    path = os.path.join(out, "seen.npz")
+    return np.load(path)["seen"] if os.path.exists(path) else np.load(os.path.join(out, "seen.npy"))
 
 
 def world_model(env, cfg):

@@ -318,8 +318,9 @@ def test_full_preset_is_8_behaviours_of_both_worlds_and_flags_override_it(tmp_pa
     p = bl.compare_parser()
     spec = bl.sweep_spec(p, p.parse_args(["--preset", "full"]))
     configs = bl.sweep_configs(str(tmp_path), **spec)
-    assert len(configs) == 6 * 2 * 4 * 2 * 3 == 288
-    assert {c.steps for c in configs} == {20_000} and {c.seed for c in configs} == {0, 1, 2}
+    assert len(configs) == 5 * 2 * 4 * 2 * 3 + 2 * 4 * 2 * 10 == 400  # Random at 10 seeds, the others at 3
+    assert {c.steps for c in configs} == {20_000} and {c.seed for c in configs if c.method != "random"} == {0, 1, 2}
+    assert {c.seed for c in configs if c.method == "random"} == set(range(10))
     assert {c.method for c in configs} == set(bl.METHODS)
     dirs = [bl.run_dir(c) for c in configs]
     assert len(set(dirs)) == len(dirs)  # deterministic and stochastic runs never share a folder
@@ -332,6 +333,12 @@ def test_full_preset_is_8_behaviours_of_both_worlds_and_flags_override_it(tmp_pa
                                                 "--variants", "stoch"]))
     assert (small_spec["seeds"], small_spec["methods"], small_spec["variants"], small_spec["steps"]) == \
         (1, ["gamma", "random"], ["stoch"], 20_000)
+    assert bl.sweep_spec(p, p.parse_args(["--preset", "full", "--seeds", "12"]))["random_seeds"] == 12  # never fewer
+    assert bl.sweep_spec(p, p.parse_args(["--preset", "full", "--random-seeds", "4"]))["random_seeds"] == 4
+    no_preset = ["--methods", "random", "--worlds", "mixture", "--animates", "chasing", "--steps", "10", "--seeds"]
+    assert bl.sweep_spec(p, p.parse_args(no_preset + ["2"]))["random_seeds"] == 2
+    with pytest.raises(SystemExit):
+        bl.sweep_spec(p, p.parse_args(no_preset + ["0"]))
     assert bl.sweep_out("full") != bl.sweep_out("quick") == os.path.join("runs", "baselines", "compare")
     with pytest.raises(SystemExit):
         p.parse_args(["--preset", "full", "--quick"])
@@ -542,7 +549,7 @@ def test_ray_sweep_on_a_real_local_instance_sends_runs_back_to_the_driver(tmp_pa
                         for c in cwds)
     for method in ("random", "adversarial"):
         run = tmp_path / "ray" / method / "mixture_chasing_s0"
-        assert {"summary.json", "metrics.csv", "config.json", "seen.npy"} <= set(os.listdir(run))
+        assert {"summary.json", "metrics.csv", "config.json", "seen.npz"} <= set(os.listdir(run))
         assert json.load(open(run / "config.json"))["out"] == str(tmp_path / "ray" / method)
     assert (tmp_path / "pool" / "tables.md").read_text() == (tmp_path / "ray" / "tables.md").read_text()
     bl.compare_main(argv + ["--out", str(tmp_path / "ray"), "--ray"])  # done runs are reused, not stale

@@ -275,11 +275,11 @@ def test_end_to_end_outputs_resume_and_determinism(tmp_path):
     summary = gp.train(cfg)
     out = tmp_path / "run"
     for f in ("config.json", "metrics.csv", "checkpoint.pt", "val_loss.png", "attention.png", "attention_bars.png",
-              "summary.json", "seen.npy", "policy.gif"):
+              "summary.json", "seen.npz", "policy.gif"):
         assert (out / f).exists(), f
     rows = read_csv(out / "metrics.csv")
     assert [int(r["step"]) for r in rows] == [200, 400, 600]
-    seen = np.load(out / "seen.npy")  # the visible quadrant of every step; mixture: quadrant 2 holds the noise
+    seen = gp.load_seen(out)  # the visible quadrant of every step; mixture: quadrant 2 holds the noise
     assert "final_val_chasing" in summary and len(seen) == 600
     assert summary["animate_noise_ratio"] == pytest.approx(np.sum(seen == 3) / max(np.sum(seen == 2), 1))
     # same seed -> same metrics (other than the wall-clock speed)
