@@ -68,6 +68,11 @@ class Config:
     q_lr: float = arg(1e-4, "η_Q: the DQN's Adam step size (Algorithm 1)")
     q_discount: float = arg(0.9, "discount of the controller's return of curiosity rewards (DQN)")
     q_nstep: int = arg(1, "n-step DQN return (1: the one-step DQN of Algorithm 1; not in the paper)")
+    controller: str = arg("dqn", "the controller Q_φ: the paper's MLP on x_{t-2:t} (dqn), or that MLP also reading a "
+                                 "GRU's state over the whole observation stream (memory; stored state and unroll as "
+                                 "R2D2; not in the paper, see the README)", choices=("dqn", "memory"))
+    unroll: int = arg(16, "--controller memory: observations replayed through the GRU from its stored state before "
+                          "each replayed transition (backpropagated through; R2D2's burn-in, with gradients)")
     target_every: int = arg(250, "DQN updates between syncs of the target Q-network (Mnih et al. 2015)")
     eps_start: float = arg(1.0, "ε-greedy(Q_φ, ε) of Algorithm 1: initial ε")
     eps_end: float = arg(0.05, "ε-greedy: final ε (the floor of both schedules; printed: 0, Algorithm 1 states none)")
@@ -388,17 +393,50 @@ def ema(slow, fast, gamma):
 # -- controller (DQN, Section 5) ----------------------------------------------------------------------
 
 
+def mlp(n_in, hidden, n_out):
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_out))
+
+
 class QNetwork(nn.Module):
     """π_φ's Q-values: a 2-layer MLP (Section 5: 512 units) on x_{t-2:t}, the last two observations.
     s (B, 2 obs_dim) -> (B, n_actions)."""
 
     def __init__(self, obs_dim, hidden, n_actions):
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(2 * obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                                 nn.Linear(hidden, n_actions))
+        self.net = mlp(2 * obs_dim, hidden, n_actions)
 
     def forward(self, s):
         return self.net(s)
+
+
+class RecurrentQNetwork(nn.Module):
+    """Q_φ with memory (--controller memory; not in the paper): a GRU (Cho et al. 2014) reads the observation
+    stream, h_t = GRU(x_t, h_{t-1}) from h_{-1} = 0, and the paper's MLP reads x_{t-2:t} and h_t, so what the
+    last two frames do not show (a peekaboo that hid three steps ago) can still set the value of staying.
+    s (B, 2 obs_dim), h (B, M) -> (B, n_actions)."""
+
+    memory = 128  # M, the width of the GRU state (our choice)
+
+    def __init__(self, obs_dim, hidden, n_actions):
+        super().__init__()
+        self.gru = nn.GRUCell(obs_dim, self.memory)
+        self.net = mlp(2 * obs_dim + self.memory, hidden, n_actions)
+
+    def forward(self, s, h):
+        return self.net(torch.cat([s, h], 1))
+
+    def step(self, x, h):
+        """h_t = GRU(x_t, h_{t-1}). x (B, obs_dim), h (B, M) -> (B, M)."""
+        return self.gru(x, h)
+
+    def unroll(self, xs, valid, h0):
+        """The states after each observation of xs (B, T, obs_dim) from h0 (B, M); a step with valid (B, T)
+        False (before the stream's start) keeps the state. -> (B, T, M)."""
+        h, out = h0, []
+        for t in range(xs.shape[1]):
+            h = torch.where(valid[:, t, None], self.gru(xs[:, t], h), h)
+            out.append(h)
+        return torch.stack(out, 1)
 
 
 def n_step_target(r, v_next, discount):
@@ -408,12 +446,17 @@ def n_step_target(r, v_next, discount):
     return (r * discount ** torch.arange(n, device=r.device)).sum(1) + discount ** n * v_next
 
 
-def dqn_update(q, q_target, opt, s, a, r, s_next, discount):
+def dqn_update(q, q_target, opt, s, a, r, s_next, discount, seq=None):
     """One DQN step (Mnih et al. 2015) with Huber loss; the task is continual, so no terminal flags.
-    s, s_next (B, 2D) with s_next n steps after s; a (B,) int64; r (B, n). Returns the loss."""
+    s, s_next (B, 2D) with s_next n steps after s; a (B,) int64; r (B, n). For a RecurrentQNetwork, seq =
+    (xs (B, U + n, D), valid, h0) is the replayed stream x_{j-U+1..j+n} from the stored state h_{j-U}: each
+    network unrolls it (R2D2, Kapturowski et al. 2019), Q_φ for h_j, the target for h_{j+n}. Returns the loss."""
+    n = r.shape[1]
     with torch.no_grad():
-        y = n_step_target(r, q_target(s_next).max(1).values, discount)
-    loss = F.smooth_l1_loss(q(s).gather(1, a[:, None]).squeeze(1), y)
+        h_next = () if seq is None else (q_target.unroll(*seq)[:, -1],)  # h_{j+n}
+        y = n_step_target(r, q_target(s_next, *h_next).max(1).values, discount)
+    h = () if seq is None else (q.unroll(*seq)[:, -1 - n],)  # h_j, gradients through the U steps
+    loss = F.smooth_l1_loss(q(s, *h).gather(1, a[:, None]).squeeze(1), y)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()
@@ -423,10 +466,12 @@ def dqn_update(q, q_target, opt, s, a, r, s_next, discount):
 class Replay:
     """One buffer B shared by the world model and the controller (Algorithm 1): the observation
     stream obs[0..n], actions act[j] (obs[j] -> obs[j+1]), the reward of act[j] (fixed when it was
-    computed, as in Algorithm 1) and the visible quadrant after each step (for attention)."""
+    computed, as in Algorithm 1), the visible quadrant after each step (for attention) and, for a controller with
+    memory, its state h[j] after reading obs[j] (as computed while acting)."""
 
-    def __init__(self, steps, obs_dim, window):
+    def __init__(self, steps, obs_dim, window, memory=0):
         self.obs = np.zeros((steps + 1, obs_dim), np.float32)
+        self.h = np.zeros((steps + 1, memory), np.float32)
         self.act = np.zeros(steps, np.int64)
         self.rew = np.zeros(steps, np.float32)
         self.seen = np.full(steps + 1, -1, np.int8)  # visible quadrant at obs j (-1: none)
@@ -437,6 +482,7 @@ class Replay:
         extra = steps - len(self.act)
         if extra > 0:
             self.obs = np.concatenate([self.obs, np.zeros((extra, self.obs.shape[1]), np.float32)])
+            self.h = np.concatenate([self.h, np.zeros((extra, self.h.shape[1]), np.float32)])
             self.act = np.concatenate([self.act, np.zeros(extra, np.int64)])
             self.rew = np.concatenate([self.rew, np.zeros(extra, np.float32)])
             self.seen = np.concatenate([self.seen, np.full(extra, -1, np.int8)])
@@ -458,6 +504,13 @@ class Replay:
         s = np.concatenate([self.obs[np.maximum(j - 1, 0)], self.obs[j]], 1)  # at j = 0 the controller saw obs 0 twice
         s_next = np.concatenate([self.obs[j + n - 1], self.obs[j + n]], 1)
         return s, self.act[j], self.rew[j[:, None] + np.arange(n)], s_next
+
+    def sequences(self, ends, unroll, n=1):
+        """What a recurrent Q_φ replays for transitions j = end - 1: xs (B, U + n, D) = x_{j-U+1..j+n}, valid (B,
+        U + n) (False before obs 0) and h0 (B, M) = the stored h[j-U] (0 where j - U < 0: the stream's start)."""
+        t = (ends - 1)[:, None] + np.arange(1 - unroll, n + 1)  # (B, U + n)
+        h0 = np.where((t[:, :1] > 0), self.h[np.maximum(t[:, 0] - 1, 0)], 0).astype(np.float32)
+        return self.obs[np.maximum(t, 0)], t >= 0, h0
 
 
 class RewardScale:
@@ -537,7 +590,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                     s_j, a_j, r_j, s_next_j = map(run.tensor, buf.transitions(b, cfg.q_nstep))  # r_j (B, n): as paid
                     if cfg.q_reward == "current":  # every signal: b_j rescored now (not in the paper)
                         r_j = run.replayed_rewards(b)
-                    run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount)
+                    seq = run.replayed_stream(b)  # --controller memory: x_{j-U+1..j+n} from h_{j-U} (else None)
+                    run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount, seq)
                     run.n_q_updates += 1
                     if run.n_q_updates % cfg.target_every == 0:
                         run.q_target.load_state_dict(q.state_dict())
@@ -568,11 +622,13 @@ class Run:
         self.wm = world_model(env, cfg).to(self.device)
         self.wm_opt = adam(self.wm.parameters(), cfg.wm_lr)
         self.signal = make_signal(self.wm, cfg)
-        self.q, self.q_target = (QNetwork(envs.OBS_DIM, cfg.q_hidden, int(env.action_space.n)).to(self.device)
+        self.memory = cfg.controller == "memory" and self.signal.trains_controller
+        net = RecurrentQNetwork if self.memory else QNetwork
+        self.q, self.q_target = (net(envs.OBS_DIM, cfg.q_hidden, int(env.action_space.n)).to(self.device)
                                  for _ in range(2))
         self.q_target.load_state_dict(self.q.state_dict())
         self.q_opt = adam(self.q.parameters(), cfg.q_lr)
-        self.buf = Replay(cfg.steps, envs.OBS_DIM, cfg.tau_in + cfg.tau_out)
+        self.buf = Replay(cfg.steps, envs.OBS_DIM, cfg.tau_in + cfg.tau_out, RecurrentQNetwork.memory if self.memory else 0)
         self.val = validation_windows(env, cfg)  # Section 6's μ
         self.reward_scale = RewardScale(cfg.reward_norm)
         self.metrics, self.n_q_updates, self.wm_loss, self.q_loss = [], 0, float("nan"), float("nan")
@@ -591,11 +647,17 @@ class Run:
 
     @torch.no_grad()
     def act(self, eps):
-        """a_t ~ π_φ: ε-greedy on Q_φ(x_{t-2:t}); uniform for a signal that trains no controller."""
+        """a_t ~ π_φ: ε-greedy on Q_φ(x_{t-2:t}) (with memory: and h_t, stored in B whatever the action);
+        uniform for a signal that trains no controller."""
+        buf, h = self.buf, ()
+        if self.memory:  # h_t = GRU(x_t, h_{t-1}), h_{-1} = 0
+            h_prev = self.tensor(buf.h[buf.n - 1] if buf.n else np.zeros(self.q.memory, np.float32))
+            h = (self.q.step(self.tensor(buf.obs[buf.n])[None], h_prev[None]),)  # (1, M)
+            buf.h[buf.n] = h[0][0].cpu().numpy()
         if not self.signal.trains_controller or self.rng.random() < eps:
             return int(self.rng.integers(self.env.action_space.n))
-        s = np.concatenate([self.buf.obs[max(self.buf.n - 1, 0)], self.buf.obs[self.buf.n]])  # (2 D,)
-        return int(self.q(self.tensor(s)[None]).argmax())
+        s = np.concatenate([buf.obs[max(buf.n - 1, 0)], buf.obs[buf.n]])  # (2 D,)
+        return int(self.q(self.tensor(s)[None], *h).argmax())
 
     def sample_batch(self):
         """b_j ~ B: cfg.batch window ends, uniform over the buffer (its last cfg.buffer steps if set), each
@@ -616,6 +678,10 @@ class Run:
         (B,) window ends) over the current reward scale: the DQN's rewards under --q-reward current."""
         scores = [self.signal.score(*map(self.tensor, self.buf.windows(ends + i))) for i in range(self.cfg.q_nstep)]
         return self.reward_scale.divide(torch.stack(scores, 1))
+
+    def replayed_stream(self, ends):
+        """--controller memory: the replayed stream of each transition (Replay.sequences as tensors), else None."""
+        return tuple(map(self.tensor, self.buf.sequences(ends, self.cfg.unroll, self.cfg.q_nstep))) if self.memory else None
 
     def checkpoint(self):
         """Everything a resumed run needs, as plain data (state dicts, arrays), plus the env object."""
@@ -806,8 +872,12 @@ def save_policy_gif(path, cfg, q, device, steps=150):
     env = envs.PlayroomEnv(cfg.world, cfg.animate, cfg.stochastic, render_mode="rgb_array")
     prev, _ = env.reset(seed=cfg.seed + 1)
     obs, frames = prev, [env.render()]
+    h = torch.zeros(1, RecurrentQNetwork.memory, device=device)
     for _ in range(steps):
-        action = int(q(torch.as_tensor(np.concatenate([prev, obs]), device=device)[None]).argmax())
+        s = torch.as_tensor(np.concatenate([prev, obs]), device=device)[None]
+        if isinstance(q, RecurrentQNetwork):
+            h = q.step(s[:, obs.size:], h)
+        action = int((q(s, h) if isinstance(q, RecurrentQNetwork) else q(s)).argmax())
         prev, (obs, *_) = obs, env.step(action)
         frames.append(env.render())
     envs.save_gif(frames, path)
@@ -830,7 +900,8 @@ def check(cfg):
     problems = [f"--{k.replace('_', '-')} must be >= {lo}" for k, lo in
                 (("steps", 1), ("tau_in", 1), ("tau_out", 1), ("hidden", 1), ("batch", 1), ("update_every", 1),
                  ("updates", 1), ("q_hidden", 1), ("q_nstep", 1), ("target_every", 1), ("eval_every", 1),
-                 ("val_episodes", 1), ("threads", 1), ("buffer", 0), ("prefill", 0)) if getattr(cfg, k) < lo]
+                 ("val_episodes", 1), ("threads", 1), ("buffer", 0), ("prefill", 0), ("unroll", 1))
+                if getattr(cfg, k) < lo]
     problems += [f"--{k.replace('_', '-')} must be in [0, 1]" for k in ("gamma", "group_rate", "eps_start", "eps_end",
                                                                         "eps_decay", "q_discount", "eps_per_step")
                  if not 0.0 <= getattr(cfg, k) <= 1.0]

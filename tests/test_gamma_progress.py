@@ -609,8 +609,9 @@ def test_gamma_progress_and_the_world_model_run_copied_into_a_module_of_their_ow
 
 
 def test_the_replay_and_the_dqn_update_run_copied_into_a_module_of_their_own(tmp_path, monkeypatch):
-    dqn = copied((gp.QNetwork, gp.n_step_target, gp.dqn_update, gp.Replay), tmp_path, monkeypatch, "awml_dqn")
-    buf = dqn.Replay(20, 3, 4)  # 20 steps of 3-dim observations, windows of 4
+    dqn = copied((gp.mlp, gp.QNetwork, gp.RecurrentQNetwork, gp.n_step_target, gp.dqn_update, gp.Replay), tmp_path,
+                 monkeypatch, "awml_dqn")
+    buf = dqn.Replay(20, 3, 4, memory=dqn.RecurrentQNetwork.memory)  # 20 steps of 3-dim observations, windows of 4
     for j in range(20):
         buf.add(np.full(3, j + 1, np.float32), j % 2, -1)
     buf.rew[:] = 1.0
@@ -620,3 +621,8 @@ def test_the_replay_and_the_dqn_update_run_copied_into_a_module_of_their_own(tmp
     s, a, r, s_next = map(torch.as_tensor, buf.transitions(np.array([5, 9, 12]), n=2))
     losses = [dqn.dqn_update(q, q_target, opt, s, a, r, s_next, 0.5) for _ in range(50)]
     assert r.shape == (3, 2) and losses[-1] < losses[0]
+    q, q_target = dqn.RecurrentQNetwork(3, 8, 2), dqn.RecurrentQNetwork(3, 8, 2)  # with memory (R2D2's replay)
+    opt = torch.optim.Adam(q.parameters(), lr=1e-2)
+    seq = tuple(map(torch.as_tensor, buf.sequences(np.array([5, 9, 12]), unroll=3, n=2)))
+    losses = [dqn.dqn_update(q, q_target, opt, s, a, r, s_next, 0.5, seq) for _ in range(50)]
+    assert losses[-1] < losses[0]
