@@ -527,7 +527,8 @@ def tables_markdown(results):
 
 def plot_sweep(results, sweep_dir):
     """Figure 3 (end performance bars, validation-loss curves) and Figure 4 (total animate attention
-    bars, attention differential), one row per world."""
+    bars, attention differential), one row per world. Bars: mean over seeds, error bars ±1 s.e. (none for one
+    seed); curves: mean over behaviours and seeds; one key above the panels."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -535,8 +536,8 @@ def plot_sweep(results, sweep_dir):
     worlds = list(dict.fromkeys(r["world"] for r in results))
     behs = list(dict.fromkeys(r["behavior"] for r in results))
     width = 0.8 / len(methods)
-    for fig_name, bar_key, bar_label in (("figure3", "final_loss", "end performance (1 / final val loss)"),
-                                          ("figure4", "ratio", "total animate attention (animate / noise steps)")):
+    for fig_name, bar_key, bar_label in (("figure3", "final_loss", "end performance\n(1 / final val loss)"),
+                                          ("figure4", "ratio", "total animate attention\n(animate / noise steps)")):
         fig, axes = plt.subplots(len(worlds), 2, figsize=(11, 3.6 * len(worlds)), squeeze=False)
         for row, world in enumerate(worlds):
             ax = axes[row, 0]
@@ -546,7 +547,7 @@ def plot_sweep(results, sweep_dir):
                 ax.bar(np.arange(len(behs)) + i * width, [np.mean(v) if v else 0 for v in vals], width,
                        yerr=[np.std(v) / np.sqrt(len(v)) if len(v) > 1 else 0 for v in vals], label=m)
             ax.set_xticks(np.arange(len(behs)) + 0.4 - width / 2, behs, rotation=30, ha="right", fontsize=8)
-            ax.set(ylabel=bar_label, title=f"{world} world")
+            ax.set(ylabel=bar_label, title=f"{world} world: mean over seeds, ±1 s.e.")
             ax = axes[row, 1]
             for m in methods:
                 runs = _group(results, world=world, method=m)
@@ -564,10 +565,9 @@ def plot_sweep(results, sweep_dir):
                     ax.axhline(0, color="gray", lw=0.5)
                     ax.set(xlabel="env step", ylabel="animate - others (500-step window)")
             ax.set_title(f"{world} world, mean over behaviours and seeds")
-        for ax in axes[0]:
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=7)
-        fig.tight_layout()
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="upper center", ncol=len(methods), fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0, 0, 1, 1 - 0.25 / fig.get_figheight()))
         fig.savefig(os.path.join(sweep_dir, f"{fig_name}.png"), dpi=100)
         plt.close(fig)
 

@@ -858,6 +858,51 @@ def save_png(frame, path):
     Image.fromarray(frame).save(path)
 
 
+def save_annotated_png(frame, path, panels, key=(), labels=()):
+    """A rendered frame as a figure that explains itself: panels [(first column, last column, title)] of the
+    frame side by side, labels [(panel index, x, y pixel in that panel, text)] on them, and a colour key
+    [(name, (r, g, b) 0..255)] below. Returns the texts drawn (titles, labels, key names)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+    widths = [b - a for a, b, _ in panels]
+    inch, ncol = 3.2 / frame.shape[0], min(len(key), 5)  # the frame drawn 3.2 inches high
+    key_h = 0.15 + 0.17 * -(-len(key) // ncol) if key else 0.05  # inches under the panels
+    width, height = 0.1 * (len(panels) + 1) + inch * sum(widths), 3.2 + 0.45 + key_h
+    fig, axes = plt.subplots(1, len(panels), figsize=(width, height), squeeze=False,
+                             gridspec_kw=dict(width_ratios=widths, left=0.1 / width, right=1 - 0.1 / width,
+                                              bottom=key_h / height, top=1 - 0.45 / height, wspace=0.05))
+    for i, (ax, (a, b, title)) in enumerate(zip(axes[0], panels)):
+        ax.imshow(frame[:, a:b], interpolation="nearest")
+        ax.set(xticks=[], yticks=[])
+        ax.set_title(title, fontsize=8)
+        for j, x, y, text in labels:
+            if j == i:
+                ax.text(x, y, text, fontsize=6, ha="center", va="center",
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
+    if key:
+        fig.legend(handles=[Patch(color=np.asarray(c) / 255, label=n) for n, c in key], loc="lower center",
+                   ncol=ncol, fontsize=6, frameon=False, borderaxespad=0.1)
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return [t for _, _, t in panels] + [t for *_, t in labels] + [n for n, _ in key]
+
+
+def save_playroom_figure(env, frame, path):
+    """The Playroom frame (PlayroomEnv.render) with its two views titled, each quadrant's behaviour named on the
+    map and a key."""
+    fp, n = 2 * IMG, Renderer.MAP
+    scale = n / (2 * ROOM_HALF)
+    labels = [(1, (Area(k).c[0] + ROOM_HALF) * scale, (ROOM_HALF - Area(k).c[1] - AREA_HALF - 1.2) * scale, f"{k}: {b}")
+              for k, b in enumerate(env.quadrant_behaviors)]
+    key = [("field of view", (242, 242, 180)), ("curious agent", (25, 25, 25)), ("object", (217, 140, 89)),
+           ("occluder", (77, 77, 89))]
+    return save_annotated_png(frame, path, [(0, fp, "first-person view (rendered)"),
+                                     (fp, fp + n, "top-down map (quadrant: behaviour)")], key, labels)
+
+
 def playroom_main(argv=None):
     p = argparse.ArgumentParser(prog="python envs.py playroom",
                                 description="Random gaze in the Playroom: steps/s per observation mode and a GIF.")
@@ -894,7 +939,7 @@ def playroom_main(argv=None):
         save_gif(frames, path)
         print(f"wrote {path}")
         if args.frame:
-            save_png(frames[int(np.argmax(n_seen))], args.frame)
+            save_playroom_figure(env, frames[int(np.argmax(n_seen))], args.frame)
             print(f"wrote {args.frame}")
 
 
@@ -1672,6 +1717,15 @@ class VoxelMineEnv(gym.Env):
         return pad(side).astype(np.uint8), pad(top).astype(np.uint8)
 
 
+def save_voxelmine_figure(frame, path):
+    """The VoxelMine frame (VoxelMineEnv.render) with its views titled and the known map's colour key."""
+    key = [(BLOCK_NAMES[b], PALETTE[b]) for b in (STONE, DIRT, GRASS, IRON, GOLD, DIAMOND, LAVA, WATER, BEDROCK)]
+    key += [("air (side view)", PALETTE[AIR]), ("known open cell", (215, 205, 170)), ("unknown", (0, 0, 0)), ("agent", (255, 0, 0)),
+            ("cell it faces", (255, 140, 140))]
+    return save_annotated_png(frame, path, [(0, 256, "first-person view (rendered)"),
+                                     (260, frame.shape[1], "known map: side view\nabove, top-down below")], key)
+
+
 # -- metrics (RWM paper, Section 4 "Evaluation Metrics", Table 1) ------------------------------
 def _policy_fns(policy):
     """Policy calling convention, used by every agent in the repo:
@@ -2169,7 +2223,7 @@ def voxelmine_main(argv=None):
         save_gif(frames, path)
         print(f"wrote {path} ({len(frames)} frames)")
         if args.frame:
-            save_png(frames[-1], args.frame)
+            save_voxelmine_figure(frames[-1], args.frame)
             print(f"wrote {args.frame}")
     return results
 

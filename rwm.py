@@ -1935,11 +1935,12 @@ def table_main(argv=None):
 def plot_graph(con, graph, macros, slot, path, title=""):
     """Top-down figure of the embodied graph over the known map (ROI frame, x right, z up): per
     column the highest known block at or below head height, the reachable region S_t, frontier
-    (blue) and digband (orange) nodes with marker size by band, star and kNN edges, the agent,
-    and the chosen macro-action's node and target (red)."""
+    (white circles) and digband (magenta squares) nodes with marker size by band, star and kNN edges, the
+    agent, the chosen macro-action's node and target (red), and a key of the map's colours."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
     S, c = con.cfg.S, con.cfg.S // 2
     g = con.roi.grid[:, :c + 2, :]                                        # (S, c + 2, S)
     solid = (g != envs.AIR) & (g != envs.UNKNOWN)
@@ -1947,7 +1948,7 @@ def plot_graph(con, graph, macros, slot, path, title=""):
     img = envs.PALETTE[np.take_along_axis(g, top[:, None, :], 1)[:, 0]] / 255.0
     img *= np.clip(1.0 - 0.06 * (c - top), 0.3, 1.0)[..., None]          # darker = deeper
     img[~solid.any(1)] = 0.0                                             # nothing known: black
-    fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
+    fig, ax = plt.subplots(figsize=(6.2, 5), dpi=80)
     ax.imshow(img.transpose(1, 0, 2), origin="lower")
     overlay = np.zeros((S, S, 4))
     overlay[con.reachable.any(1).T] = (0.2, 1.0, 0.2, 0.3)               # S_t, any height
@@ -1955,7 +1956,7 @@ def plot_graph(con, graph, macros, slot, path, title=""):
     xy = graph.centroid[:, [0, 2]] + c                                    # (N, 2) ROI (x, z)
     for (s, d), kind in zip(graph.edge_index[graph.edge_mask], graph.edge_feat[graph.edge_mask][:, 0]):
         ax.plot(*xy[[s, d]].T, color="0.8" if kind else "0.3", lw=0.5, zorder=1)
-    for t, col, mk in ((FRONTIER, "tab:blue", "o"), (DIGBAND, "tab:orange", "s")):
+    for t, col, mk in ((FRONTIER, "white", "o"), (DIGBAND, "magenta", "s")):
         sel = graph.node_mask & (graph.node_type == t)
         ax.scatter(*xy[sel].T, s=12 + 14 * graph.band[sel], c=col, marker=mk, edgecolors="k", lw=0.3,
                    zorder=2, label=("frontier", "digband")[t - 1])
@@ -1965,7 +1966,11 @@ def plot_graph(con, graph, macros, slot, path, title=""):
         ax.scatter(*xy[macros.node[slot]], s=220, facecolors="none", edgecolors="red", lw=1.5, zorder=3)
         ax.scatter([tgt[0]], [tgt[2]], marker="*", c="red", s=120, zorder=4, label="chosen target")
     ax.set(xlim=(-0.5, S - 0.5), ylim=(-0.5, S - 0.5), xticks=[], yticks=[], title=title)
-    ax.legend(loc="upper right", fontsize=6)
+    key = [Patch(color=(0.2, 1.0, 0.2, 0.3), label="reachable S_t")] + [
+        Patch(color=envs.PALETTE[b] / 255, label=envs.BLOCK_NAMES[b]) for b in (envs.WATER, envs.LAVA, envs.STONE,
+                                                                            envs.DIRT, envs.GRASS)]
+    handles = ax.get_legend_handles_labels()[0] + key + [Patch(color="k", label="unknown")]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=6, frameon=False)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

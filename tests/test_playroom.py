@@ -404,3 +404,15 @@ def test_gazed_quadrant_is_the_area_whose_centre_is_in_the_field_of_view():
     env.reset(seed=0)
     assert env.gazed_quadrant(315.0) == 3 and env.gazed_quadrant(0.0) == -1
     assert env.gazed == envs.gazed_quadrant(env.gaze_deg)
+
+
+def test_the_frame_figures_name_their_views_quadrants_and_colours(tmp_path):
+    env = envs.PlayroomEnv("noise", "peekaboo", render_mode="rgb_array")
+    env.reset(seed=0)
+    texts = envs.save_playroom_figure(env, env.render(), str(tmp_path / "p.png"))
+    assert [t for t in texts if t[:1].isdigit()] == ["0: noise", "1: noise", "2: noise", "3: peekaboo"]
+    assert (tmp_path / "p.png").stat().st_size > 0
+    vm = envs.VoxelMineEnv(render_mode="rgb_array")
+    vm.reset(seed=0)
+    texts = envs.save_voxelmine_figure(vm.render(), str(tmp_path / "v.png"))
+    assert {"lava", "water", "diamond", "unknown", "agent"} <= set(texts)  # the known map's colour key
