@@ -1,5 +1,5 @@
-"""The README stays a guide: short enough to read, every flag its commands use exists, no path
-outside the repository. Each check is a small function on text, tested on the real files and on a
+"""The README stays a guide: short enough to read, every flag that its commands and the two guides'
+commands use exists, no path outside the repository. Each check is a small function on text, tested on the real files and on a
 hand-made bad case, so that it can fail."""
 import contextlib
 import functools
@@ -16,7 +16,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
-MAX_CHARS = 25_000
+GUIDES = (ROOT / "docs" / "awml.md", ROOT / "docs" / "rwm.md")
+MAX_BYTES = 21_000
 OUTSIDE = ".." + "/shared"  # written in two pieces so that this file does not contain it
 BINARY_SUFFIXES = {".png", ".gif", ".jpg", ".jpeg", ".pt", ".npy", ".npz", ".pdf"}
 
@@ -28,19 +29,20 @@ def readme_text():
 # -- (a) size --------------------------------------------------------------------------------------
 
 
-def within_limit(text, limit=MAX_CHARS):
+def within_limit(text, limit=MAX_BYTES):
     """Counted in UTF-8 bytes, the stricter count (Greek letters and arrows take two or three)."""
     return len(text.encode("utf-8")) <= limit
 
 
-def test_readme_is_at_most_25000_characters():
+def test_readme_is_at_most_21000_bytes():
     text = readme_text()
-    assert within_limit(text), f"README.md has {len(text.encode()):,} bytes, more than {MAX_CHARS:,}"
-    assert not within_limit("x" * (MAX_CHARS + 1))
-    assert not within_limit("γ" * (MAX_CHARS // 2 + 1))  # fewer characters than the limit, more bytes
+    assert within_limit(text), f"README.md has {len(text.encode()):,} bytes, more than {MAX_BYTES:,}"
+    assert within_limit("x" * MAX_BYTES)
+    assert not within_limit("x" * (MAX_BYTES + 1))
+    assert not within_limit("γ" * (MAX_BYTES // 2 + 1))  # fewer characters than the limit, more bytes
 
 
-# -- (b) every flag of a README command exists -------------------------------------------------------
+# -- (b) every flag of a README or guide command exists ---------------------------------------------
 
 
 def command_snippets(text):
@@ -96,7 +98,7 @@ def help_text(script, sub=None):
 
 
 def unknown_flags(text, helper=help_text):
-    """'script [sub] --flag' for every flag of a README command that the script's help lacks."""
+    """'script [sub] --flag' for every flag of a command in the markdown text that the script's help lacks."""
     calls = [c for s in command_snippets(text) for c in script_calls(s)]
     missing = []
     for script, sub, flags in calls:
@@ -106,13 +108,24 @@ def unknown_flags(text, helper=help_text):
     return sorted(set(missing))
 
 
-def test_readme_command_flags_exist():
-    text = readme_text()
+# the scripts and subcommands each document must quote (so that the check runs over real commands)
+EXPECTED_CALLS = {
+    README: {("gamma_progress.py", None), ("baselines.py", "compare"), ("rwm.py", "table")},
+    GUIDES[0]: {("envs.py", "playroom"), ("gamma_progress.py", None), ("baselines.py", None),
+                ("baselines.py", "compare"), ("baselines.py", "ladder")},
+    GUIDES[1]: {("envs.py", "voxelmine"), ("dreamer_lite.py", None), ("rwm.py", None), ("rwm.py", "table")},
+}
+
+
+@pytest.mark.parametrize("doc", [README, *GUIDES], ids=lambda p: str(p.relative_to(ROOT)))
+def test_command_flags_exist(doc):
+    text = doc.read_text(encoding="utf-8")
     calls = [c for s in command_snippets(text) for c in script_calls(s)]
-    scripts = {script for script, _, _ in calls}
-    assert {"envs.py", "gamma_progress.py", "baselines.py", "dreamer_lite.py", "rwm.py"} <= scripts, scripts
-    assert ("rwm.py", "table", []) in calls and any(c[:2] == ("baselines.py", "compare") for c in calls)
+    assert EXPECTED_CALLS[doc] <= {c[:2] for c in calls}, {c[:2] for c in calls}
     assert unknown_flags(text) == []
+
+
+def test_unknown_flags_are_found():
     bad = ("```bash\npython rwm.py --chooser greedy --no-such-flag  # --not-this-one: a comment\n```\n"
            "and inline `python baselines.py compare --quick --made-up=3`, `python envs.py voxelmine --bench`\n")
     assert unknown_flags(bad) == ["baselines.py compare --made-up", "rwm.py --no-such-flag"]
