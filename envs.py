@@ -913,7 +913,7 @@ def playroom_main(argv=None):
     p.add_argument("--gif-steps", type=int, default=120, help="frames in the GIF (0: no GIF)")
     p.add_argument("--seed", type=int, default=0, help="seed for the env and the random actions")
     p.add_argument("--out", default="runs/envs/playroom", help="output folder for the GIF")
-    p.add_argument("--frame", default="", help="also save the GIF frame with the most agents in view as this PNG")
+    p.add_argument("--frame", default="", help="also save the GIF frame with the most agents in view, titled and labelled, as this PNG")
     args = p.parse_args(argv)
     if args.steps < 1:
         p.error("--steps must be >= 1")
@@ -2176,7 +2176,7 @@ def voxelmine_main(argv=None):
                    help="output folder: random.json and scripted.json (Table 1 rows, read by rwm.py table) "
                         "and the GIF")
     p.add_argument("--bench", action="store_true", help="only print the speed figures")
-    p.add_argument("--frame", default="", help="also save the GIF's last frame as this PNG (the README's image)")
+    p.add_argument("--frame", default="", help="also save the GIF's last frame, titled and with a colour key, as this PNG (docs/rwm.md's image)")
     args = p.parse_args(argv)
     if args.episodes < 1 or args.max_steps < 1 or args.size < 16:
         p.error("need --episodes >= 1, --max-steps >= 1, --size >= 16")

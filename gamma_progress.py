@@ -7,7 +7,7 @@ rewarded by γ-Progress, L(θ_old) - L(θ_new), where θ_old is an exponential m
 Eq. 5 started at θ_old = θ_0 (--theta-old mixture: Eq. 4's mixture of θ_1..θ_k, without θ_0's remnant).
 By default that progress is averaged per group before it is credited (--group-rate), and the DQN replays
 every window with its reward recomputed under the signal's current state, for every signal alike
-(--q-reward; neither is in the paper, the README shows why); --preset printed runs Algorithm 1 as printed
+(--q-reward; neither is in the paper, docs/awml.md shows why); --preset printed runs Algorithm 1 as printed
 (PRESETS lists what it changes).
 
 Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, ~90 s on a laptop)
@@ -52,8 +52,8 @@ class Config:
     gamma: float = arg(0.9995, "γ of Eq. 5: θ_old <- γ θ_old + (1-γ) θ_new after every world-model update")
     theta_old: str = arg("ema", "θ_old as Eq. 5 started at θ_old = θ_0, which keeps γ^k of the random init (ema), "
                                 "or Eq. 4's mixture of θ_1..θ_k, weights γ^(k-i) normalised to sum 1 (mixture); "
-                                "see the README", choices=("ema", "mixture"))
-    group_rate: float = arg(0.01, "per-group progress (not in the paper, see the README): reward Σ_k f_k ρ_k, ρ_k an "
+                                "see docs/awml.md", choices=("ema", "mixture"))
+    group_rate: float = arg(0.01, "per-group progress (not in the paper, see docs/awml.md): reward Σ_k f_k ρ_k, ρ_k an "
                                   "EMA of component k's progress (Eq. 6) at this rate per window, f_k the share of "
                                   "the window's output frames that show group k (0: Eq. 6 per window, as printed)")
     tau_in: int = arg(4, "τ_in: the world model's input window x_{t-τin:t} (steps, Section 4)")
@@ -62,7 +62,7 @@ class Config:
     wm_lr: float = arg(1e-3, "η_ω: the world model's Adam step size (Algorithm 1)")
     batch: int = arg(64, "windows in the batch b_j ~ B that the world model and the DQN share (Algorithm 1)")
     buffer: int = arg(0, "buffer B: sample b_j from the most recent N steps (0: all of them)")
-    update_every: int = arg(4, "env steps per round of M updates (1: every step, as printed; the README shows why 4)")
+    update_every: int = arg(4, "env steps per round of M updates (1: every step, as printed; docs/awml.md shows why 4)")
     updates: int = arg(1, "M: world-model and DQN updates per round (Algorithm 1's for j = 1..M)")
     q_hidden: int = arg(512, "width of the controller Q_φ's 2-layer MLP (Section 5: 512)")
     q_lr: float = arg(1e-4, "η_Q: the DQN's Adam step size (Algorithm 1)")
@@ -70,7 +70,7 @@ class Config:
     q_nstep: int = arg(1, "n-step DQN return (1: the one-step DQN of Algorithm 1; not in the paper)")
     controller: str = arg("dqn", "the controller Q_φ: the paper's MLP on x_{t-2:t} (dqn), or that MLP also reading a "
                                  "GRU's state over the whole observation stream (memory; stored state and unroll as "
-                                 "R2D2; not in the paper, see the README)", choices=("dqn", "memory"))
+                                 "R2D2; not in the paper, see docs/awml.md)", choices=("dqn", "memory"))
     unroll: int = arg(16, "--controller memory: observations replayed through the GRU from its stored state before "
                           "each replayed transition (backpropagated through; R2D2's burn-in, with gradients)")
     target_every: int = arg(250, "DQN updates between syncs of the target Q-network (Mnih et al. 2015)")
@@ -81,7 +81,7 @@ class Config:
                                    "floor 0); 0: the --eps-decay schedule")
     absolute_pos: bool = arg(False, "the world model predicts absolute positions (default: displacements from the "
                                     "last input frame, our choice; Appendix E is missing)")
-    bounded: bool = arg(True, "bounded world-model outputs (not in the paper, see the README): positions squashed into "
+    bounded: bool = arg(True, "bounded world-model outputs (not in the paper, see docs/awml.md): positions squashed into "
                               "the room by tanh, mask logits soft-clipped to ±10 (--no-bounded: raw linear outputs)")
     q_reward: str = arg("current", "the DQN replays a window with its reward recomputed by the signal's score under its "
                                    "current state, over the same running RMS (current; every signal alike), or as "
@@ -346,7 +346,7 @@ class GammaProgress(Signal):
     def score(self, x, a):
         """The reward without updating ρ: Eq. 6, or Σ_k f_k ρ_k under the current ρ. f_k is fixed by the
         window, but ρ_k moves; replaying old windows with the ρ of their time keeps crediting a group for
-        progress it no longer makes, and the controller locks on to it (README)."""
+        progress it no longer makes, and the controller locks on to it (docs/awml.md)."""
         if not self.group_rate:
             return self.progress(x, a).sum(0)
         return (self.frames_shown(x) * self.rho[:, None]).sum(0)
@@ -394,7 +394,9 @@ def ema(slow, fast, gamma):
 
 
 def mlp(n_in, hidden, n_out):
-    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_out))
+    """A 2-layer ReLU MLP. (B, n_in) -> (B, n_out)."""
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, n_out))
 
 
 class QNetwork(nn.Module):
@@ -628,7 +630,8 @@ class Run:
                                  for _ in range(2))
         self.q_target.load_state_dict(self.q.state_dict())
         self.q_opt = adam(self.q.parameters(), cfg.q_lr)
-        self.buf = Replay(cfg.steps, envs.OBS_DIM, cfg.tau_in + cfg.tau_out, RecurrentQNetwork.memory if self.memory else 0)
+        memory = RecurrentQNetwork.memory if self.memory else 0  # the GRU states B keeps
+        self.buf = Replay(cfg.steps, envs.OBS_DIM, cfg.tau_in + cfg.tau_out, memory)
         self.val = validation_windows(env, cfg)  # Section 6's μ
         self.reward_scale = RewardScale(cfg.reward_norm)
         self.metrics, self.n_q_updates, self.wm_loss, self.q_loss = [], 0, float("nan"), float("nan")
@@ -681,7 +684,9 @@ class Run:
 
     def replayed_stream(self, ends):
         """--controller memory: the replayed stream of each transition (Replay.sequences as tensors), else None."""
-        return tuple(map(self.tensor, self.buf.sequences(ends, self.cfg.unroll, self.cfg.q_nstep))) if self.memory else None
+        if not self.memory:
+            return None
+        return tuple(map(self.tensor, self.buf.sequences(ends, self.cfg.unroll, self.cfg.q_nstep)))
 
     def checkpoint(self):
         """Everything a resumed run needs, as plain data (state dicts, arrays), plus the env object."""
