@@ -1031,8 +1031,9 @@ def finish_run(cfg: Config, run_dir: str, agent: "Agent", prog: Progress, log: "
     summary = {"run_dir": run_dir, "env_steps": prog.step, "updates": prog.updates, "episodes": prog.episodes,
                "last_return": log.last_return,
                "return_avg20": float(np.mean(prog.recent)) if prog.recent else float("nan"), "wall_s": wall}
-    if cfg.ladder_episodes:
+    if cfg.ladder_episodes:  # eval.json, and a copy per training budget (a run resumed on to more steps keeps both)
         summary["table1"] = ladder_table(agent, cfg, os.path.join(run_dir, "eval.json"))
+        shutil.copyfile(os.path.join(run_dir, "eval.json"), os.path.join(run_dir, f"eval_s{cfg.steps}.json"))
     return summary
 
 

@@ -17,6 +17,7 @@ Run:  python rwm.py --task diamond --steps 30000   # learned high level, then Ta
       python rwm.py --low-level learned --chooser uniform --steps 40000  # dreamer_lite as the low level
       python rwm.py --chooser greedy --steps 0       # ablation: greedy s_n choice, evaluation only
       python rwm.py table                            # Table 1 from the run folders (mean ± s.e. over seeds)
+      python rwm.py figure4                          # Figure 4: SVR against training steps, from the same
       python rwm.py probe runs/rwm/<name>            # what a learned low level learned
 """
 import argparse
@@ -1842,7 +1843,7 @@ def table_rows(evals):
     training budget x rule switches; per task it gets the mean over its runs of SR and SVR with the
     s.e. over runs (n >= 2) or, for a single run, the binomial s.e.; SL pooled over the successful
     episodes of all its runs. Returns a list of dicts: label, budget, n (runs), seeds, env_steps
-    (the env steps each run trained), and per task {SR, SR_se, SL, SVR, SVR_se}."""
+    (the env steps each run trained), episodes (per run, the most), and per task {SR, SR_se, SL, SVR, SVR_se}."""
     groups = collections.defaultdict(dict)
     for e in evals:
         if e["agent"] == "rwm":
@@ -1862,7 +1863,8 @@ def table_rows(evals):
     for (label, budget), unique in groups.items():
         es = list(unique.values())
         row = {"label": label, "budget": budget, "n": len(es), "seeds": sorted(e.get("seed", 0) for e in es),
-               "env_steps": sorted(e.get("trained_steps", e.get("steps", 0)) for e in es)}
+               "env_steps": sorted(e.get("trained_steps", e.get("steps", 0)) for e in es),
+               "episodes": max(e["episodes"] for e in es)}
         for t in envs.VOXELMINE_TASKS:
             sr = np.array([e["table1"][t]["SR"] for e in es])
             svr = np.array([e["table1"][t]["SVR"] for e in es])
@@ -1899,6 +1901,30 @@ def table_markdown(rows):
     return "\n".join(out)
 
 
+def eval_paths(runs):
+    """Every evaluation JSON under the folder runs: rwm/<run>/eval_s<steps>.json (one per training budget),
+    dreamer_lite/<run>/eval_s<steps>.json (eval.json in runs written before those), envs/voxelmine/*.json."""
+    import glob
+    paths = glob.glob(os.path.join(runs, "rwm", "*", "eval_s*.json"))
+    for d in glob.glob(os.path.join(runs, "dreamer_lite", "*")):
+        paths += glob.glob(os.path.join(d, "eval_s*.json")) or glob.glob(os.path.join(d, "eval.json"))
+    return sorted(paths + glob.glob(os.path.join(runs, "envs", "voxelmine", "*.json")))
+
+
+def load_evals(runs, eval_seed, episodes=None):
+    """The evaluations under runs on worlds eval_seed.. (with `episodes` episodes; None: any number).
+    -> (evals, how many were skipped)."""
+    evals, skipped = [], 0
+    for path in eval_paths(runs):
+        with open(path) as f:
+            e = json.load(f)
+        if e.get("seeds", [None])[0] == eval_seed and episodes in (None, e.get("episodes")):
+            evals.append(e)
+        else:
+            skipped += 1
+    return evals, skipped
+
+
 def table_main(argv=None):
     p = argparse.ArgumentParser(prog="python rwm.py table",
                                 description="RWM Table 1 (SR / SL per task and SVR, mean ± s.e. over training "
@@ -1908,18 +1934,7 @@ def table_main(argv=None):
     p.add_argument("--episodes", type=int, default=200, help="evaluation episodes (worlds) per run")
     p.add_argument("--out", default="", help="also write the markdown table to this file")
     args = p.parse_args(argv)
-    import glob
-    paths = (glob.glob(os.path.join(args.runs, "rwm", "*", "eval_s*.json"))
-             + glob.glob(os.path.join(args.runs, "dreamer_lite", "*", "eval.json"))
-             + glob.glob(os.path.join(args.runs, "envs", "voxelmine", "*.json")))
-    evals, skipped = [], 0
-    for path in sorted(paths):
-        with open(path) as f:
-            e = json.load(f)
-        if e.get("seeds", [None])[0] == args.eval_seed and e.get("episodes") == args.episodes:
-            evals.append(e)
-        else:
-            skipped += 1
+    evals, skipped = load_evals(args.runs, args.eval_seed, args.episodes)
     if not evals:
         raise SystemExit(f"no evaluations on worlds {args.eval_seed}.. ({args.episodes} episodes) under {args.runs}")
     md = table_markdown(table_rows(evals))
@@ -1930,6 +1945,55 @@ def table_main(argv=None):
         with open(args.out, "w") as f:
             f.write(md + "\n")
     return md
+
+
+def figure4_points(evals):
+    """The paper's Figure 4 (SVR over training) as points: per trained row of table_rows (RWM and flat
+    dreamer_lite), SVR mean ± s.e. over training seeds at each budget; the untrained rows (uniform or greedy
+    choice, scripted, random) as one level each. -> ({label: [(budget, SVR, s.e., runs, episodes)]},
+    {label: SVR})."""
+    curves, levels = collections.defaultdict(list), {}
+    for r in table_rows(evals):
+        svr = r[envs.VOXELMINE_TASKS[-1]]
+        if r["budget"]:
+            curves[r["label"]].append((r["budget"], svr["SVR"], svr["SVR_se"], r["n"], r["episodes"]))
+        else:
+            levels[r["label"]] = svr["SVR"]
+    return {k: sorted(v) for k, v in curves.items()}, levels
+
+
+def figure4_main(argv=None):
+    p = argparse.ArgumentParser(prog="python rwm.py figure4",
+                                description="The paper's Figure 4: SVR (alive at the end of an evaluation episode) "
+                                            "against training env steps, per agent, mean ± s.e. over training "
+                                            "seeds, from the run folders' evaluations at each budget.")
+    p.add_argument("--runs", default="runs", help="folder holding rwm/, dreamer_lite/ and envs/voxelmine/")
+    p.add_argument("--eval-seed", type=int, default=envs.EVAL_WORLDS_START, help="first evaluation world")
+    p.add_argument("--out", default="figure4.png", help="the figure's path")
+    args = p.parse_args(argv)
+    curves, levels = figure4_points(load_evals(args.runs, args.eval_seed)[0])
+    if not curves:
+        raise SystemExit(f"no evaluations of trained agents on worlds {args.eval_seed}.. under {args.runs}")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for label, pts in curves.items():
+        b, svr, se, n, ep = map(np.array, zip(*pts))
+        ax.errorbar(b, svr, yerr=se, marker="o", capsize=3, label=label)
+        print(label + ": " + ", ".join(f"{x:,} steps {y:.2f}±{e:.2f} ({k} runs, {m} worlds)"
+                                       for x, y, e, k, m in pts))
+    for i, (label, svr) in enumerate(levels.items()):
+        ax.axhline(svr, ls="--", lw=0.8, color=f"C{len(curves) + i}", label=f"{label} (untrained)")
+        print(f"{label} (untrained): {svr:.2f}")
+    ax.set(xscale="log", xlabel="training env steps", ylabel="SVR (alive at the end of the episode)", ylim=(0, 1.02),
+           title="SVR over training, mean ± s.e. over training seeds")
+    ax.legend(fontsize=6, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=110)
+    plt.close(fig)
+    print(f"wrote {args.out}")
+    return curves, levels
 
 
 def plot_graph(con, graph, macros, slot, path, title=""):
@@ -2080,6 +2144,8 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["table"]:
         return table_main(argv[1:])
+    if argv[:1] == ["figure4"]:
+        return figure4_main(argv[1:])
     if argv[:1] == ["probe"]:
         return probe_main(argv[1:])
     torch.set_num_threads(1)  # small models; a second thread only slows a busy 2-core machine

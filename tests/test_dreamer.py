@@ -675,6 +675,7 @@ def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch, eval_o
     assert {t: {k: table[t][k] for k in ("SR", "SVR")} for t in played} == played
     saved = dl.json.load(open(os.path.join(out["run_dir"], "eval.json")))
     assert saved["seeds"] == [1_000_005, 1_000_005] and saved["table1"]["stone"]["SR"] == table["stone"]["SR"]
+    assert dl.json.load(open(os.path.join(out["run_dir"], "eval_s100.json"))) == saved  # kept per training budget
     with pytest.raises(ValueError, match="needs a VoxelMine env"):
         dl.validate(tiny(ladder_episodes=3))
 

@@ -471,3 +471,33 @@ def test_world_width_reaches_training_and_evaluation_worlds_and_labels_the_row(t
     assert ev["world_width"] == 20 and rwm.table_rows([ev])[0]["label"] == "RWM learned, 20-wide world"
     with pytest.raises(ValueError, match="world_width"):
         rwm.validate(rwm.Config(world_width=8))
+
+
+def _eval(agent, steps, seed, svr, episodes=200, **kw):
+    """A hand-made Table 1 evaluation with the same SVR for every task."""
+    t1 = {t: {"SR": 0.5, "SL": 100.0, "SVR": svr} for t in envs.VOXELMINE_TASKS}
+    return {"agent": agent, "steps": steps, "seed": seed, "episodes": episodes, "seeds": [1_000_000, 1_000_000 + episodes - 1],
+            "table1": t1, **kw}
+
+
+def test_figure4_points_are_svr_mean_and_se_over_seeds_per_budget(tmp_path):
+    rwm_kw = dict(chooser="learned", low_level="scripted", ore_reflex=True, lava_rule=True, frontier="unknown")
+    evals = [_eval("rwm", 10_000, s, v, episodes=50, **rwm_kw) for s, v in enumerate((0.5, 0.7, 0.9))]
+    evals += [_eval("rwm", 40_000, s, v, **rwm_kw) for s, v in enumerate((0.6, 0.7, 0.9))]
+    evals += [_eval("dreamer_lite", 40_000, s, v) for s, v in enumerate((0.2, 0.4))]
+    evals += [_eval("random", 0, 0, 0.95)]
+    curves, levels = rwm.figure4_points(evals)
+    (b0, m0, se0, n0, ep0), (b1, m1, se1, n1, ep1) = curves["RWM learned"]
+    assert (b0, n0, ep0, b1, n1, ep1) == (10_000, 3, 50, 40_000, 3, 200)  # sorted by budget, worlds per budget
+    assert m0 == pytest.approx(0.7) and se0 == pytest.approx(0.2 / np.sqrt(3))  # s.d. 0.2 over 3 seeds
+    assert m1 == pytest.approx(2.2 / 3) and se1 == pytest.approx(np.std([0.6, 0.7, 0.9], ddof=1) / np.sqrt(3))
+    same = [_eval("rwm", 40_000, s, 0.6, **rwm_kw) for s in range(2)]  # one measurement twice: one run
+    assert rwm.figure4_points(same)[0]["RWM learned"][0][3] == 1
+    assert curves["dreamer_lite"] == [(40_000, pytest.approx(0.3), pytest.approx(0.1), 2, 200)]
+    assert levels == {"random": 0.95}
+    for e in evals[:6]:  # figure4 reads every budget's evaluation; table only 200-episode ones
+        (tmp_path / "rwm" / f"r{e['seed']}").mkdir(parents=True, exist_ok=True)
+        (tmp_path / "rwm" / f"r{e['seed']}" / f"eval_s{e['steps']}.json").write_text(json.dumps(e))
+    got, _ = rwm.figure4_main(["--runs", str(tmp_path), "--out", str(tmp_path / "f4.png")])
+    assert [p[0] for p in got["RWM learned"]] == [10_000, 40_000] and (tmp_path / "f4.png").exists()
+    assert len(rwm.load_evals(str(tmp_path), 1_000_000, 200)[0]) == 3
