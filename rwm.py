@@ -97,6 +97,8 @@ class Config:
     ll_progress: float = _arg(1.0, "learned low level's macro reward: per cell gained toward the macro's target")
     ll_bonus: float = _arg(1.0, "learned low level's macro reward: on arrival at the target")
     ll_cost: float = _arg(0.01, "learned low level's macro reward: cost per step")
+    ll_relabel: float = _arg(0.0, "learned low level: share of replayed sequences relabelled in hindsight, a cell "
+                                  "reached later becoming a frontier macro's target (not in the paper; 0: off)")
     ll_macro_scale: float = _arg(100.0, "learned low level: weight of the macro's reconstruction in its L_pred "
                                  "(Eq. 3; at 1 the latent barely keeps the macro: the voxels' loss dominates)")
     out: str = _arg("runs/rwm", "parent folder of the run folder")
@@ -979,14 +981,52 @@ def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, co
     return float(env_reward + progress * (d_prev - d_now) + bonus * arrived - cost)
 
 
+def hindsight(batch, rng, frac, band_edges, progress=1.0, bonus=1.0, cost=0.01):
+    """Hindsight relabelling of replayed low-level sequences (Andrychowicz et al. 2017; ours, --ll-relabel, not in
+    the paper): every stored macro episode is also an example of reaching each cell it reached. For a `frac` of the
+    sequences of `batch` (dreamer_lite replay rows {name: (B, T, ...)}), a row j is drawn, then a later row k of the
+    same low-level episode; the cell the agent stood on at k becomes a frontier macro's target for the episode's
+    rows i..k in the sequence (macro_encoding recomputed, its budget left kept), their reward macro_reward for it
+    (the row i without a predecessor pays env reward - cost), row k arrives (terminal) and row k + 1 starts a new
+    low-level episode (is_first) with its own labels. -> a relabelled copy of batch."""
+    out = {k: v.copy() for k, v in batch.items()}
+    pos, facing, first, macro = batch["obs/position"], batch["obs/facing"], batch["is_first"], batch["obs/macro"]
+    B, T = first.shape
+    for b in np.flatnonzero(rng.random(B) < frac):
+        starts = np.flatnonzero(first[b])
+        j = int(rng.integers(T - 1))
+        i = int(starts[starts <= j].max()) if (starts <= j).any() else 0  # this episode's first row here
+        e = int(starts[starts > j].min()) if (starts > j).any() else T  # the next episode's
+        if e - j < 2:
+            continue
+        k = int(rng.integers(j + 1, e))  # the row whose cell becomes the target
+        target = tuple(int(v) for v in pos[b, k])
+        m = Macro(FRONTIER, target, int(band_of_dy(target[1] - int(pos[b, i][1]), band_edges)))
+        d = [macro_distance(m, pos[b, t]) for t in range(i, k + 1)]
+        for t in range(i, k + 1):
+            out["obs/macro"][b, t] = macro_encoding(m, pos[b, t], int(facing[b, t]), float(macro[b, t, -1]))
+            if t > i:
+                out["reward"][b, t] = macro_reward(batch["env_reward"][b, t], d[t - i - 1], d[t - i], t == k,
+                                                   progress, bonus, cost)
+            elif not first[b, i]:
+                out["reward"][b, t] = batch["env_reward"][b, t] - cost
+        out["is_terminal"][b, i:k] = 0.0
+        out["is_terminal"][b, k] = 1.0
+        if k + 1 < e:  # the rest of the original episode starts afresh, as a row after a reset does
+            out["is_first"][b, k + 1], out["reward"][b, k + 1], out["action"][b, k + 1] = 1.0, 0.0, 0.0
+    return out
+
+
 class LowLevelLearner:
     """The learned low level's model and data across episodes and checkpoints: a dreamer_lite.Agent
     (VoxelMine defaults, the flat baseline's size, as 4.1 keeps "the same model size") on the env's
     observation space plus "macro" (MACRO_ENC), its replay and its update schedule (train_ratio
     replayed steps per low-level step, dreamer_lite's VoxelMine default; uniform random actions for the
-    first `prefill` steps)."""
+    first `prefill` steps); with cfg.ll_relabel, each replayed batch is relabelled in hindsight first."""
 
     def __init__(self, env_space, cfg, seed):
+        self.relabel = (cfg.ll_relabel, GraphConfig.band_edges,
+                        dict(progress=cfg.ll_progress, bonus=cfg.ll_bonus, cost=cfg.ll_cost))
         kv, _ = dreamer_lite.ENV_DEFAULTS["VoxelMine-v0"]
         self.dcfg = dreamer_lite.Config(**{**kv, "env": "VoxelMine-v0", "seed": seed, "prefill": cfg.ll_prefill})
         dreamer_lite.validate(self.dcfg)
@@ -1011,6 +1051,8 @@ class LowLevelLearner:
                 self.credit += self.dcfg.train_ratio / (self.dcfg.batch_size * self.dcfg.seq_len)
             while self.credit >= 1.0:
                 batch = self.replay.sample(self.dcfg.batch_size, self.dcfg.seq_len)
+                if self.relabel[0]:
+                    batch = hindsight(batch, self.rng, self.relabel[0], self.relabel[1], **self.relabel[2])
                 self.losses.append(self.agent.update(dreamer_lite.to_torch(batch, self.space, self.agent.device)))
                 self.updates, self.credit = self.updates + 1, self.credit - 1.0
         return state, int(a[0].argmax())
@@ -1058,12 +1100,14 @@ class LearnedLowLevel:
         """One dreamer_lite replay row for this step; its reward is macro_reward since the last row."""
         d, arrived = macro_distance(self.macro, obs["position"]), (not first) and self._arrived(obs)
         r = 0.0 if first else macro_reward(self.env_reward, self.d, d, arrived, **self.reward_kw)
-        self.d, self.env_reward = d, 0.0
+        env_reward, self.d, self.env_reward = self.env_reward, d, 0.0
         x = {k: np.asarray(v)[None] for k, v in obs.items()}
         x["macro"] = macro_encoding(self.macro, obs["position"], int(obs["facing"]),
                                     1.0 - self.steps / self.budget)[None]
-        return dreamer_lite.make_row(x, np.array([self.prev]), np.array([r]), np.array([first]),
-                                     np.array([terminal or arrived]), len(envs.VOXELMINE_ACTIONS)), arrived
+        row = dreamer_lite.make_row(x, np.array([self.prev]), np.array([r]), np.array([first]),
+                                    np.array([terminal or arrived]), len(envs.VOXELMINE_ACTIONS))
+        row["env_reward"] = np.array([env_reward], np.float32)  # what hindsight() recomputes rewards from
+        return row, arrived
 
     def act(self, obs, macro):
         """(action, done) for this step of `macro` (the interface at the head of this part)."""
@@ -1618,6 +1662,8 @@ def validate(cfg):
     if cfg.ll_macro_scale < 0 or cfg.ll_prefill < dreamer_lite.Config.seq_len:
         raise ValueError(f"ll_macro_scale must be >= 0 and ll_prefill >= {dreamer_lite.Config.seq_len} (one "
                          f"dreamer_lite sequence), got {cfg.ll_macro_scale}, {cfg.ll_prefill}")
+    if not 0.0 <= cfg.ll_relabel <= 1.0:
+        raise ValueError(f"ll_relabel is a share of replayed sequences, in [0, 1]; got {cfg.ll_relabel}")
     if cfg.prefill < cfg.seq_len or REPLAY_SIZE < cfg.prefill:
         raise ValueError(f"need seq_len <= prefill <= {REPLAY_SIZE} (the replay), got {cfg.seq_len}, "
                          f"{cfg.prefill}")

@@ -501,3 +501,56 @@ def test_figure4_points_are_svr_mean_and_se_over_seeds_per_budget(tmp_path):
     got, _ = rwm.figure4_main(["--runs", str(tmp_path), "--out", str(tmp_path / "f4.png")])
     assert [p[0] for p in got["RWM learned"]] == [10_000, 40_000] and (tmp_path / "f4.png").exists()
     assert len(rwm.load_evals(str(tmp_path), 1_000_000, 200)[0]) == 3
+
+
+def test_hindsight_relabels_a_reached_cell_as_the_target_with_rewards_by_hand():
+    """One sequence of 6 rows: a low-level episode starting at row 1 (row 0 ends the one before). The agent
+    walks x = 0, 1, 2, 2, 3 along +x facing +x (facing 1) at y = 5, z = 0, env reward 0.5 at row 3. Relabelled
+    with the cell of row 4, (3, 5, 0), as the target: distances 3, 2, 1, 1, 0 from row 1 on."""
+    T, fx = 6, [d[0] for d in envs.FACING_DIRS].index(1)  # the facing whose forward is +x
+    pos = np.array([[9, 5, 9], [0, 5, 0], [1, 5, 0], [2, 5, 0], [2, 5, 0], [3, 5, 0]])[None]  # (1, T, 3)
+    batch = {"obs/position": pos, "obs/facing": np.full((1, T), fx), "obs/macro": np.full((1, T, 9), 0.5, np.float32),
+             "is_first": np.array([[0, 1, 0, 0, 0, 0]], np.float32), "is_terminal": np.zeros((1, T), np.float32),
+             "reward": np.full((1, T), 7.0, np.float32), "env_reward": np.array([[0, 0, 0, 0.5, 0, 0]], np.float32),
+             "action": np.ones((1, T, 10), np.float32)}
+
+    class Draws:  # rng: relabel this sequence, j = 2, k = 5
+        def __init__(self):
+            self.ints = iter([2, 5])
+
+        def random(self, n):
+            return np.zeros(n)
+
+        def integers(self, *a):
+            return next(self.ints)
+
+    out = rwm.hindsight(batch, Draws(), 1.0, (-1, 2), progress=1.0, bonus=1.0, cost=0.01)
+    # row 1 starts the episode (reward 0 stays); rows 2..5 earn gained distance - 0.01, + 0.5 env at row 3, +1 at 5
+    assert out["reward"][0].tolist() == pytest.approx([7.0, 7.0, 0.99, 1.49, -0.01, 1.99])
+    assert out["is_terminal"][0].tolist() == [0, 0, 0, 0, 0, 1]
+    assert out["obs/macro"][0, 0].tolist() == [0.5] * 9  # row 0 belongs to the episode before: untouched
+    for t, fwd in zip(range(1, 6), (3, 2, 1, 1, 0)):  # frontier, level band, the target ahead, budget left kept
+        assert out["obs/macro"][0, t].tolist() == pytest.approx([1, 0, 0, 1, 0, fwd, 0, 0, 0.5])
+    assert batch["reward"][0].tolist() == [7.0] * 6  # a copy: the replay's rows are not changed
+    out = rwm.hindsight(batch, type("R", (Draws,), {"__init__": lambda s: setattr(s, "ints", iter([2, 3]))})(),
+                        1.0, (-1, 2))  # k = 3: the rest of the episode starts afresh at row 4
+    assert out["is_terminal"][0, 3] == 1 and out["is_first"][0, 4] == 1 and out["reward"][0, 4] == 0
+    assert not out["action"][0, 4].any() and out["reward"][0, 5] == 7.0  # row 5 keeps its own label
+
+
+def test_the_learned_low_levels_rows_carry_its_macro_and_nothing_of_the_executor():
+    cfg = rwm.Config(low_level="learned", ll_prefill=32)
+    env = envs.VoxelMineEnv()
+    obs, _ = env.reset(seed=900_000)
+    learner = rwm.LowLevelLearner(env.observation_space, cfg, seed=0)
+    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (envs.LAVA,))
+    con.reset()
+    con.update(obs["voxels"], obs["position"])
+    ll = rwm.LearnedLowLevel(con, learner)
+    macro = rwm.Macro(rwm.FRONTIER, tuple(int(v) + d for v, d in zip(obs["position"], (2, 0, 0))), 1)
+    ll.act(obs, macro)
+    row, _ = ll._row(obs, first=False)
+    assert set(k[4:] for k in row if k.startswith("obs/")) == set(env.observation_space.spaces) | {"macro"}
+    assert row["obs/macro"][0].tolist() == pytest.approx(rwm.macro_encoding(macro, obs["position"],
+                                                                            int(obs["facing"]), 1 - 1 / 160).tolist())
+    assert {k for k in row if not k.startswith("obs/")} == {"action", "reward", "is_first", "is_terminal", "env_reward"}
