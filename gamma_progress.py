@@ -73,6 +73,9 @@ class Config:
                                  "R2D2; not in the paper, see docs/awml.md)", choices=("dqn", "memory"))
     unroll: int = arg(16, "--controller memory: observations replayed through the GRU from its stored state before "
                           "each replayed transition (backpropagated through; R2D2's burn-in, with gradients)")
+    q_loss: str = arg("huber", "the DQN's loss on the TD error: Huber (Mnih et al. 2015), or its square (mse; not in the "
+                               "paper: a rare large TD error, such as the first visits to a peekaboo that pays, then "
+                               "moves Q by its size, not by at most 1)", choices=("huber", "mse"))
     target_every: int = arg(250, "DQN updates between syncs of the target Q-network (Mnih et al. 2015)")
     eps_start: float = arg(1.0, "ε-greedy(Q_φ, ε) of Algorithm 1: initial ε")
     eps_end: float = arg(0.05, "ε-greedy: final ε (the floor of both schedules; printed: 0, Algorithm 1 states none)")
@@ -448,8 +451,8 @@ def n_step_target(r, v_next, discount):
     return (r * discount ** torch.arange(n, device=r.device)).sum(1) + discount ** n * v_next
 
 
-def dqn_update(q, q_target, opt, s, a, r, s_next, discount, seq=None):
-    """One DQN step (Mnih et al. 2015) with Huber loss; the task is continual, so no terminal flags.
+def dqn_update(q, q_target, opt, s, a, r, s_next, discount, seq=None, loss_fn=F.smooth_l1_loss):
+    """One DQN step (Mnih et al. 2015) with Huber loss (or loss_fn); the task is continual, so no terminal flags.
     s, s_next (B, 2D) with s_next n steps after s; a (B,) int64; r (B, n). For a RecurrentQNetwork, seq =
     (xs (B, U + n, D), valid, h0) is the replayed stream x_{j-U+1..j+n} from the stored state h_{j-U}: each
     network unrolls it (R2D2, Kapturowski et al. 2019), Q_φ for h_j, the target for h_{j+n}. Returns the loss."""
@@ -458,7 +461,7 @@ def dqn_update(q, q_target, opt, s, a, r, s_next, discount, seq=None):
         h_next = () if seq is None else (q_target.unroll(*seq)[:, -1],)  # h_{j+n}
         y = n_step_target(r, q_target(s_next, *h_next).max(1).values, discount)
     h = () if seq is None else (q.unroll(*seq)[:, -1 - n],)  # h_j, gradients through the U steps
-    loss = F.smooth_l1_loss(q(s, *h).gather(1, a[:, None]).squeeze(1), y)
+    loss = loss_fn(q(s, *h).gather(1, a[:, None]).squeeze(1), y)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()
@@ -547,6 +550,9 @@ class RewardScale:
 # -- Algorithm 1 --------------------------------------------------------------------------------------
 
 
+Q_LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
+
+
 def gamma_signal(world_model, cfg):
     return GammaProgress(world_model, cfg.gamma, cfg.reward_mask_weight, cfg.group_rate, cfg.theta_old == "mixture")
 
@@ -593,7 +599,8 @@ def train(cfg, make_signal=gamma_signal, method="gamma"):
                     if cfg.q_reward == "current":  # every signal: b_j rescored now (not in the paper)
                         r_j = run.replayed_rewards(b)
                     seq = run.replayed_stream(b)  # --controller memory: x_{j-U+1..j+n} from h_{j-U} (else None)
-                    run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount, seq)
+                    run.q_loss = dqn_update(q, run.q_target, run.q_opt, s_j, a_j, r_j, s_next_j, cfg.q_discount, seq,
+                                            Q_LOSSES[cfg.q_loss])
                     run.n_q_updates += 1
                     if run.n_q_updates % cfg.target_every == 0:
                         run.q_target.load_state_dict(q.state_dict())

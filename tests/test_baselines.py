@@ -240,9 +240,9 @@ def test_every_signal_replays_its_score_now_or_the_stored_reward(method, q_rewar
         seen.append(("stored", torch.as_tensor(buf.windows(ends)[0]), torch.as_tensor(out[2])))
         return out
 
-    def spy_dqn(q, q_target, opt, s, a, r, s_next, discount, seq=None):
+    def spy_dqn(q, q_target, opt, s, a, r, s_next, discount, *rest):
         seen.append(("dqn", None, r.clone()))
-        return dqn_update(q, q_target, opt, s, a, r, s_next, discount, seq)
+        return dqn_update(q, q_target, opt, s, a, r, s_next, discount, *rest)
 
     monkeypatch.setattr(bl, "make_signal", spying)
     monkeypatch.setattr(gp.Replay, "transitions", spy_transitions)

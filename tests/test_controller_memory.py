@@ -5,6 +5,7 @@ resumes them."""
 import dataclasses
 
 import numpy as np
+import pytest
 import torch
 
 import gamma_progress as gp
@@ -117,3 +118,15 @@ def test_memory_is_the_controllers_so_random_keeps_none(tmp_path):
     assert not run.memory and run.buf.h.shape[1] == 0
     run = gp.Run(dataclasses.replace(cfg, method="rnd", name="rnd"), bl.make_signal, "rnd")
     assert run.memory and isinstance(run.q, gp.RecurrentQNetwork)
+
+
+def test_the_q_loss_is_huber_by_default_and_the_squared_td_error_with_mse():
+    """A TD error of 20: Huber (DQN's) costs |e| - 0.5 = 19.5, so its gradient is at most 1; mse costs e² = 400."""
+    q, q_target = gp.QNetwork(2, 4, 2), gp.QNetwork(2, 4, 2)
+    for p in q.parameters():
+        torch.nn.init.zeros_(p)  # Q = 0 everywhere, so the TD error of a reward r at discount 0 is r
+    s, a, r = torch.ones(1, 4), torch.zeros(1, dtype=torch.int64), torch.full((1, 1), 20.0)
+    opt = torch.optim.SGD(q.parameters(), 0.0)
+    assert gp.dqn_update(q, q_target, opt, s, a, r, s, 0.0) == pytest.approx(19.5)
+    assert gp.dqn_update(q, q_target, opt, s, a, r, s, 0.0, loss_fn=gp.Q_LOSSES["mse"]) == pytest.approx(400.0)
+    assert gp.Q_LOSSES[gp.Config().q_loss] is torch.nn.functional.smooth_l1_loss
