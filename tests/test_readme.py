@@ -75,7 +75,7 @@ def script_calls(snippet, root=ROOT):
         if not m or not (root / m.group(1)).is_file():
             continue
         tokens = m.group(2).split()
-        sub = tokens[0] if tokens and re.fullmatch(r"[a-z][a-z_]*", tokens[0]) else None
+        sub = tokens[0] if tokens and re.fullmatch(r"[a-z][a-z_0-9]*", tokens[0]) else None
         flags = sorted({t.split("=", 1)[0] for t in tokens if re.match(r"--[A-Za-z0-9]", t)})
         calls.append((m.group(1), sub, flags))
     return calls
@@ -113,7 +113,8 @@ EXPECTED_CALLS = {
     README: {("gamma_progress.py", None), ("baselines.py", "compare"), ("rwm.py", "table")},
     GUIDES[0]: {("envs.py", "playroom"), ("gamma_progress.py", None), ("baselines.py", None),
                 ("baselines.py", "compare"), ("baselines.py", "ladder")},
-    GUIDES[1]: {("envs.py", "voxelmine"), ("dreamer_lite.py", None), ("rwm.py", None), ("rwm.py", "table")},
+    GUIDES[1]: {("envs.py", "voxelmine"), ("dreamer_lite.py", None), ("rwm.py", None), ("rwm.py", "table"),
+                ("rwm.py", "figure4")},
 }
 
 
