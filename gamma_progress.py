@@ -460,7 +460,7 @@ def dqn_update(q, q_target, opt, s, a, r, s_next, discount, seq=None, loss_fn=F.
     with torch.no_grad():
         h_next = () if seq is None else (q_target.unroll(*seq)[:, -1],)  # h_{j+n}
         y = n_step_target(r, q_target(s_next, *h_next).max(1).values, discount)
-    h = () if seq is None else (q.unroll(*seq)[:, -1 - n],)  # h_j, gradients through the U steps
+    h = () if seq is None else (q.unroll(*(v[:, :-n] for v in seq[:2]), seq[2])[:, -1],)  # h_j: the U steps up to j
     loss = loss_fn(q(s, *h).gather(1, a[:, None]).squeeze(1), y)
     opt.zero_grad(set_to_none=True)
     loss.backward()
