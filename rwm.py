@@ -99,6 +99,8 @@ class Config:
     ll_cost: float = _arg(0.01, "learned low level's macro reward: cost per step")
     ll_relabel: float = _arg(0.0, "learned low level: share of replayed sequences relabelled in hindsight, a cell "
                                   "reached later becoming a frontier macro's target (not in the paper; 0: off)")
+    ll_view: str = _arg("world", "learned low level's block cube: world (the env's, axes x, y, z) or ego (turned "
+                        "into the agent's frame, the macro's target cell marked; ego_view, not in the paper)")
     ll_macro_scale: float = _arg(100.0, "learned low level: weight of the macro's reconstruction in its L_pred "
                                  "(Eq. 3; at 1 the latent barely keeps the macro: the voxels' loss dominates)")
     out: str = _arg("runs/rwm", "parent folder of the run folder")
@@ -946,12 +948,15 @@ def update(hl, opts, batch, cfg):
 # LearnedLowLevel is the paper's kind (4.1: a DreamerV3); PathExecutor after it is ours.
 
 # -- learned low level (3.2; 4.1: "we also adopt DreamerV3 as our low-level behavior model") -----------
-# The paper is silent on how the low level is told the macro-action (its low-level observation is not
-# shaped by the high level); ours sees VoxelMine's dense observation plus MACRO_ENC, the one addition
-# that makes "execute this macro" learnable. Each macro is one low-level episode for dreamer_lite
+# 3.2: "neither the observation space nor the action space of the low-level behavior model is influenced by
+# the high-level world model". Ours departs: it sees VoxelMine's dense observation plus MACRO_ENC, without which
+# "execute this macro" cannot be learned (and, with --ll-view ego, its cube turned into its own frame with the
+# target cell marked). Each macro is one low-level episode for dreamer_lite
 # (is_first at its start, the RSSM starts afresh): arrival is terminal, the step budget a truncation.
 MACRO_ENC = ("is_frontier", "is_digband", "below", "level", "above", "forward", "right", "up", "budget_left")
 LOW_LEVELS = ("scripted", "learned")
+LL_VIEWS = ("world", "ego")  # the learned low level's block cube: as the env gives it, or ego_view's
+TARGET_MARK = envs.NUM_BLOCK_IDS  # ego_view: the target cell's id + TARGET_MARK (ids 11..21: "target, stone", ...)
 
 
 def macro_encoding(macro, position, facing, budget_left):
@@ -963,6 +968,23 @@ def macro_encoding(macro, position, facing, budget_left):
     (fx, fz), (rx, rz) = envs.FACING_DIRS[facing], envs.FACING_DIRS[(facing + 1) % 4]
     kind, band = np.eye(2)[macro.type - 1], np.eye(3)[macro.band]
     return np.concatenate([kind, band, [dx * fx + dz * fz, dx * rx + dz * rz, dy, budget_left]]).astype(np.float32)
+
+
+def ego_view(voxels, position, facing, target):
+    """The learned low level's cube with --ll-view ego (ours, not in the paper): voxels (n, n, n) [x, y, z] around
+    the feet turned into the agent's frame -> (n, n, n) [right, up, forward] (the axes of macro_encoding), with
+    the macro's target cell, where inside the cube, marked as its id + TARGET_MARK. "The target is the block in
+    front of the head" is then one fixed input cell, whatever the facing."""
+    n = voxels.shape[0]
+    c = n // 2
+    (fx, fz), (rx, rz) = envs.FACING_DIRS[facing], envs.FACING_DIRS[(facing + 1) % 4]
+    r, f = np.meshgrid(np.arange(n) - c, np.arange(n) - c, indexing="ij")  # (n, n) right, forward offsets
+    ego = voxels[c + r * rx + f * fx, :, c + r * rz + f * fz].transpose(0, 2, 1).copy()  # (right, up, forward)
+    dx, dy, dz = (int(t) - int(p) for t, p in zip(target, position))
+    cell = np.array((dx * rx + dz * rz, dy, dx * fx + dz * fz)) + c
+    if ((cell >= 0) & (cell < n)).all():
+        ego[tuple(cell)] += TARGET_MARK
+    return ego
 
 
 def macro_distance(macro, position):
@@ -1030,7 +1052,10 @@ class LowLevelLearner:
         kv, _ = dreamer_lite.ENV_DEFAULTS["VoxelMine-v0"]
         self.dcfg = dreamer_lite.Config(**{**kv, "env": "VoxelMine-v0", "seed": seed, "prefill": cfg.ll_prefill})
         dreamer_lite.validate(self.dcfg)
-        self.space = gym.spaces.Dict({**env_space.spaces, "macro": gym.spaces.Box(
+        self.view, spaces = cfg.ll_view, dict(env_space.spaces)
+        if self.view == "ego":  # the marked target ids 11..21 too
+            spaces["voxels"] = gym.spaces.Box(0, 2 * envs.NUM_BLOCK_IDS - 1, spaces["voxels"].shape, np.uint8)
+        self.space = gym.spaces.Dict({**spaces, "macro": gym.spaces.Box(
             -np.inf, np.inf, (len(MACRO_ENC),), np.float32)})
         self.agent = dreamer_lite.Agent(self.space, len(envs.VOXELMINE_ACTIONS), self.dcfg, torch.device("cpu"))
         self.agent.wm.decoder.scales["macro"] = cfg.ll_macro_scale  # the actor sees the macro only via the latent
@@ -1102,6 +1127,8 @@ class LearnedLowLevel:
         r = 0.0 if first else macro_reward(self.env_reward, self.d, d, arrived, **self.reward_kw)
         env_reward, self.d, self.env_reward = self.env_reward, d, 0.0
         x = {k: np.asarray(v)[None] for k, v in obs.items()}
+        if self.learner.view == "ego":
+            x["voxels"] = ego_view(obs["voxels"], obs["position"], int(obs["facing"]), self.macro.target)[None]
         x["macro"] = macro_encoding(self.macro, obs["position"], int(obs["facing"]),
                                     1.0 - self.steps / self.budget)[None]
         row = dreamer_lite.make_row(x, np.array([self.prev]), np.array([r]), np.array([first]),
@@ -1647,7 +1674,7 @@ def validate(cfg):
     """Clear errors for impossible configs before any work."""
     for what, value, allowed in (("task", cfg.task, envs.VOXELMINE_TASKS), ("chooser", cfg.chooser, CHOOSERS),
                                  ("low level", cfg.low_level, LOW_LEVELS),
-                                 ("frontier rule", cfg.frontier, FRONTIERS)):
+                                 ("frontier rule", cfg.frontier, FRONTIERS), ("low-level view", cfg.ll_view, LL_VIEWS)):
         if value not in allowed:
             raise ValueError(f"unknown {what} {value!r}; allowed: {', '.join(allowed)}")
     envs.check_eval_worlds(cfg.eval_seed, "eval_seed")
@@ -1664,6 +1691,9 @@ def validate(cfg):
                          f"dreamer_lite sequence), got {cfg.ll_macro_scale}, {cfg.ll_prefill}")
     if not 0.0 <= cfg.ll_relabel <= 1.0:
         raise ValueError(f"ll_relabel is a share of replayed sequences, in [0, 1]; got {cfg.ll_relabel}")
+    if cfg.ll_relabel and cfg.ll_view == "ego":
+        raise ValueError("--ll-relabel relabels the macro encoding only, not ego_view's marked target cell: "
+                         "use it with --ll-view world")
     if cfg.prefill < cfg.seq_len or REPLAY_SIZE < cfg.prefill:
         raise ValueError(f"need seq_len <= prefill <= {REPLAY_SIZE} (the replay), got {cfg.seq_len}, "
                          f"{cfg.prefill}")
@@ -1833,6 +1863,7 @@ def evaluate_run(cfg, hl, run_dir, trained_steps, learner=None):
            "lava_rule": cfg.lava_rule, "low_level": cfg.low_level, "episodes": cfg.eval_episodes,
            "seeds": [cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes - 1], "max_steps": cfg.max_steps,
            **({"world_width": cfg.world_width} if cfg.world_width != 32 else {}),
+           **({"ll": ll_settings(cfg)} if cfg.low_level == "learned" else {}),
            "wall_s": time.time() - t, "table1": envs.ladder_metrics(ev["per_episode"]),
            "death_causes": dict(collections.Counter(e["death_cause"] for e in ev["per_episode"]
                                                     if e["died"])),
@@ -1841,6 +1872,19 @@ def evaluate_run(cfg, hl, run_dir, trained_steps, learner=None):
         with open(os.path.join(run_dir, name), "w") as f:
             json.dump(out, f, indent=1)
     return out
+
+
+def ll_settings(cfg):
+    """The learned low level's settings (the ll_* fields of Config) -> {field: value}: what its Table 1 row names
+    where they differ from the defaults."""
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(Config) if f.name.startswith("ll_")}
+
+
+def ll_label(settings):
+    """' (--ll-view ego, ...)' for the ll_* settings that differ from Config's defaults ('' if none)."""
+    changed = [f"--{k.replace('_', '-')} {v}" for k, v in settings.items()
+               if v != Config.__dataclass_fields__[k].default]
+    return f" ({', '.join(changed)})" if changed else ""
 
 
 def macro_counts(stats):
@@ -1898,7 +1942,7 @@ def table_rows(evals):
                 " (no " + " / no ".join(r for r, on in (("ore reflex", e["ore_reflex"]),
                                                         ("lava rule", e["lava_rule"])) if not on) + ")")
             width = e.get("world_width", 32)
-            label = (f"RWM {e['chooser']}{', learned low level' if learned_low else ''}"
+            label = (f"RWM {e['chooser']}{', learned low level' + ll_label(e.get('ll', {})) if learned_low else ''}"
                      f"{'' if e['frontier'] == 'unknown' else ', Eq. 8 printed'}"
                      f"{'' if width == 32 else f', {width}-wide world'}{rules}")
             budget = e["steps"] if e["chooser"] == "learned" or learned_low else 0
@@ -2177,7 +2221,8 @@ def parse_config(argv=None):
         else:
             kind = {"int": int, "float": float, "str": str}[getattr(f.type, "__name__", f.type)]
             p.add_argument(flag, type=kind, default=f.default, help=h,
-                           choices={"chooser": CHOOSERS, "frontier": FRONTIERS, "low_level": LOW_LEVELS}.get(f.name))
+                           choices={"chooser": CHOOSERS, "frontier": FRONTIERS, "low_level": LOW_LEVELS,
+                                    "ll_view": LL_VIEWS}.get(f.name))
     cfg = Config(**vars(p.parse_args(argv)))
     try:
         validate(cfg)

@@ -431,7 +431,7 @@ def test_probe_bins_targets_by_bearing_and_refuses_a_scripted_run(tmp_path, caps
 @pytest.mark.parametrize("bad", [["--chooser", "best"], ["--task", "wood"], ["--steps", "-1"],
                                  ["--prefill", "2", "--seq-len", "8"], ["--low-level", "neural"],
                                  ["--macro-budget", "0"], ["--ll-prefill", "10"],
-                                 ["--ll-macro-scale", "-1"]])
+                                 ["--ll-macro-scale", "-1"], ["--ll-view", "top"]])
 def test_cli_rejects_bad_input_with_an_argparse_error(bad, capsys):
     with pytest.raises(SystemExit) as e:
         rwm.parse_config(bad)
@@ -554,3 +554,44 @@ def test_the_learned_low_levels_rows_carry_its_macro_and_nothing_of_the_executor
     assert row["obs/macro"][0].tolist() == pytest.approx(rwm.macro_encoding(macro, obs["position"],
                                                                             int(obs["facing"]), 1 - 1 / 160).tolist())
     assert {k for k in row if not k.startswith("obs/")} == {"action", "reward", "is_first", "is_terminal", "env_reward"}
+
+
+@pytest.mark.parametrize("facing", range(4))
+def test_ego_view_puts_the_block_ahead_in_one_cell_and_marks_only_the_target(facing):
+    env = flat_env(blocks=[(8 + dx, FLOOR + 2, 8 + dz, envs.IRON) for dx, dz in envs.FACING_DIRS[facing:facing + 1]],
+                   agent=(8, 8), facing=facing)
+    obs = env._obs()
+    (fx, fz), (rx, rz) = envs.FACING_DIRS[facing], envs.FACING_DIRS[(facing + 1) % 4]
+    ahead_head = tuple(int(p) + d for p, d in zip(obs["position"], (fx, 1, fz)))
+    right_feet_below = tuple(int(p) + d for p, d in zip(obs["position"], (rx, -1, rz)))
+    ego = rwm.ego_view(obs["voxels"], obs["position"], facing, ahead_head)
+    c = ego.shape[0] // 2  # [right, up, forward], the feet at the centre
+    assert ego[c, c + 1, c + 1] == envs.IRON + rwm.TARGET_MARK  # the iron ahead of the head, marked as the target
+    assert (ego >= rwm.TARGET_MARK).sum() == 1
+    assert ego[c + 1, c - 1, c] == STONE  # the floor on the agent's right
+    ego = rwm.ego_view(obs["voxels"], obs["position"], facing, right_feet_below)
+    assert ego[c + 1, c - 1, c] == STONE + rwm.TARGET_MARK and ego[c, c + 1, c + 1] == envs.IRON
+    far = tuple(int(p) + 9 for p in obs["position"])  # outside the cube: nothing marked
+    assert (rwm.ego_view(obs["voxels"], obs["position"], facing, far) < rwm.TARGET_MARK).all()
+    assert sorted(rwm.ego_view(obs["voxels"], obs["position"], facing, far).ravel()) == sorted(obs["voxels"].ravel())
+
+
+def test_ego_view_rows_and_their_table_label(tmp_path):
+    cfg = rwm.Config(low_level="learned", ll_prefill=32, ll_view="ego")
+    env = envs.VoxelMineEnv()
+    obs, _ = env.reset(seed=900_000)
+    learner = rwm.LowLevelLearner(env.observation_space, cfg, seed=0)
+    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (envs.LAVA,))
+    con.reset()
+    con.update(obs["voxels"], obs["position"])
+    ll = rwm.LearnedLowLevel(con, learner)
+    macro = rwm.Macro(rwm.FRONTIER, tuple(int(v) + d for v, d in zip(obs["position"], (2, 0, 0))), 1)
+    ll.act(obs, macro)
+    row, _ = ll._row(obs, first=False)
+    assert (row["obs/voxels"][0] == rwm.ego_view(obs["voxels"], obs["position"], int(obs["facing"]),
+                                                 macro.target)).all()
+    assert learner.space["voxels"].high.max() == 2 * envs.NUM_BLOCK_IDS - 1
+    assert rwm.ll_label(rwm.ll_settings(cfg)) == " (--ll-prefill 32, --ll-view ego)"
+    assert rwm.ll_label(rwm.ll_settings(rwm.Config(low_level="learned"))) == ""
+    with pytest.raises(ValueError, match="ll-view world"):
+        rwm.validate(rwm.Config(low_level="learned", ll_view="ego", ll_relabel=0.5))
