@@ -18,7 +18,7 @@ Run:  python rwm.py --task diamond --steps 30000   # learned high level, then Ta
       python rwm.py --chooser greedy --steps 0       # ablation: greedy s_n choice, evaluation only
       python rwm.py table                            # Table 1 from the run folders (mean ± s.e. over seeds)
       python rwm.py figure4                          # Figure 4: SVR against training steps, from the same
-      python rwm.py probe runs/rwm/<name>            # what a learned low level learned
+      python rwm.py probe runs/rwm/<name>            # what its learned levels learned
 """
 import argparse
 import collections
@@ -1908,7 +1908,7 @@ def macro_type_stats(stats):
     return out
 
 
-# == reporting: Table 1 from the run folders, graph figures, the low-level probe ====================
+# == reporting: Table 1 from the run folders, graph figures, the probes of the learned levels ========
 def eval_key(e):
     """What an evaluation measured, without who ran it or how long it took: two evaluations with the
     same key are one measurement (a copied run folder, or runs that differ only in a setting their
@@ -2140,7 +2140,7 @@ def stitch_gif(run_dir, fps=2):
         envs.save_gif(frames, os.path.join(run_dir, "graph.gif"), fps)
 
 
-# -- probe (ours, not in the paper): what a learned low level learned (python rwm.py probe RUN_DIR) --
+# -- probes (ours, not in the paper): what the learned levels learned (python rwm.py probe RUN_DIR) -----
 DIRECTIONS = ("ahead", "behind", "right", "left")
 
 
@@ -2186,22 +2186,78 @@ def probe_low_level(learner, rows=16000, T=64):
     return out
 
 
+@torch.no_grad()
+def probe_high_level(hl, replay, T=16):
+    """What a learned high level learned, on its own replay: per kind of the macro-action behind each step
+    (a_{t-1}'s candidate: frontier or dig band, and its band), how many steps and how many were rewarded, the
+    mean realised reward r_t (the env reward summed over that macro) against the reward head's r̂_t, and the
+    actor's probability of picking that kind at the step against the kind's share of the valid candidates.
+    -> dict."""
+    D = replay.data
+    m = replay.size // T * T
+    if m == 0:
+        raise ValueError(f"the high-level replay holds {replay.size} steps; probing needs T = {T}")
+    idx = ((replay.ptr - m + np.arange(m)) % replay.capacity).reshape(-1, T)  # (S, T) in order
+    r_hat, probs = [], []
+    for chunk in np.array_split(idx, max(1, len(idx) // 16)):
+        b = to_batch({k: v[chunk][:, :, 0] for k, v in D.items()})
+        states, _, _ = hl.wm.rssm.observe(hl.wm.encoder(b["obs"]), b["action"], b["is_first"])
+        feat = hl.wm.rssm.feat(states).reshape(chunk.size, -1)  # (S*T, F)
+        r_hat.append(hl.wm.twohot.mean(hl.wm.reward(feat)))
+        attrs, valid = b["obs"]["attrs"], b["obs"]["valid"]
+        probs.append(hl.actor.probs(feat, attrs.reshape(chunk.size, *attrs.shape[2:]),
+                                    valid.reshape(chunk.size, -1)))
+    flat = idx.reshape(-1)
+    r_hat, p = torch.cat(r_hat).double().numpy(), torch.cat(probs).double().numpy()  # (N,), (N, M)
+    r, first = D["reward"][flat, 0], D["is_first"][flat, 0] > 0
+    prev, cand = D["action"][flat, 0], D["obs/attrs"][flat, 0].astype(float)  # (N, 15) symlog, (N, M, 15)
+    valid = D["obs/valid"][flat, 0].astype(bool)  # (N, M)
+    col = {k: MACRO_ATTRS.index(k) for k in ("is_frontier", "is_digband") + BANDS}
+    out = {"steps": int((~first).sum()), "rewarded": int((r[~first] != 0).sum()),
+           "reward_corr": (round(float(np.corrcoef(r_hat[~first], r[~first])[0, 1]), 3)
+                           if r[~first].std() > 0 else None), "kinds": {}}  # None: no reward to predict
+    for kind in ("frontier", "digband"):
+        for band in BANDS:
+            behind = ~first & (prev[:, col[f"is_{kind}"]] > 0) & (prev[:, col[band]] > 0)
+            of_kind = valid & (cand[..., col[f"is_{kind}"]] > 0.5) & (cand[..., col[band]] > 0.5)  # (N, M)
+            if behind.sum() or of_kind.any():
+                out["kinds"][f"{kind}_{band}"] = {
+                    "steps": int(behind.sum()), "rewarded": int((r[behind] != 0).sum()),
+                    "r": round(float(r[behind].mean()), 4) if behind.any() else None,
+                    "r_hat": round(float(r_hat[behind].mean()), 4) if behind.any() else None,
+                    "p_pick": round(float((p * of_kind).sum(1).mean()), 3),
+                    "share_of_candidates": round(float((of_kind.sum(1) / np.maximum(valid.sum(1), 1)).mean()), 3)}
+    return out
+
+
 def probe_main(argv):
-    p = argparse.ArgumentParser(prog="python rwm.py probe", description="What a run's learned low level "
-                                "learned, on its own replay: the macro's reconstruction error, the reward "
-                                "head's correlation, the actor's action probabilities by target bearing.")
-    p.add_argument("run_dir", help="a run folder of `rwm.py --low-level learned` (reads config.json, checkpoint.pt)")
-    p.add_argument("--rows", type=int, default=16000, help="last replay steps to probe")
+    p = argparse.ArgumentParser(prog="python rwm.py probe", description="What a run's learned parts learned, "
+                                "on their own replay. Learned low level: the macro's reconstruction error, the "
+                                "reward head's correlation, the actor's action probabilities by target bearing. "
+                                "Learned high level: per kind of macro-action, realised against predicted reward "
+                                "and how often the actor picks it against its share of the candidates.")
+    p.add_argument("run_dir", help="a run folder of `rwm.py --chooser learned` or `--low-level learned` (reads "
+                   "config.json, checkpoint.pt)")
+    p.add_argument("--rows", type=int, default=16000, help="last replay steps to probe (low level)")
+    p.add_argument("--part", choices=("high", "low"), help="probe only this level (default: each learned one)")
     args = p.parse_args(argv)
     with open(os.path.join(args.run_dir, "config.json")) as f:
         saved = json.load(f)  # may hold settings that are no longer flags: those keep their values here
     cfg = Config(**{k: v for k, v in saved.items() if k in {f.name for f in dataclasses.fields(Config)}})
-    if cfg.low_level != "learned":
-        p.error(f"{args.run_dir} ran the {cfg.low_level} low level; probe needs --low-level learned")
-    learner = LowLevelLearner(envs.VoxelMineEnv().observation_space, cfg, cfg.seed)
-    learner.load_state_dict(torch.load(os.path.join(args.run_dir, "checkpoint.pt"), weights_only=False)["low"])
+    if cfg.low_level != "learned" and cfg.chooser != "learned":
+        p.error(f"{args.run_dir} ran the {cfg.chooser} chooser and the {cfg.low_level} low level; probe needs "
+                f"--chooser learned or --low-level learned")
+    ck, out = torch.load(os.path.join(args.run_dir, "checkpoint.pt"), weights_only=False), {}
     try:
-        out = probe_low_level(learner, args.rows)
+        if cfg.chooser == "learned" and args.part != "low":
+            hl, hls = HighLevel(cfg, 2 * GraphConfig.H_b * GraphConfig.K), HighLevelSteps(REPLAY_SIZE, None)
+            hl.load_state_dict(ck["hl"])
+            hls.replay.load_state_dict(ck["replay"])
+            out["high_level"] = probe_high_level(hl, hls.replay)
+        if cfg.low_level == "learned" and args.part != "high":
+            learner = LowLevelLearner(envs.VoxelMineEnv().observation_space, cfg, cfg.seed)
+            learner.load_state_dict(ck["low"])
+            out["low_level"] = probe_low_level(learner, args.rows)
     except ValueError as e:
         p.error(str(e))
     print(json.dumps(out, indent=1))

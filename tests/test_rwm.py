@@ -410,22 +410,38 @@ def test_cli_with_the_learned_low_level_writes_outputs_and_resumes_exactly(tmp_p
     assert resumed[:2] == first and len(resumed) == 3
     rwm.main(["--steps", "180", "--out", out, "--name", "b"] + TINY + low)
     assert rows_of(os.path.join(out, "b", "metrics.csv")) == resumed  # a killed run resumes exactly
-    pr = rwm.main(["probe", run, "--rows", "128"])
+    pr = rwm.main(["probe", run, "--rows", "128", "--part", "low"])["low_level"]
     assert pr["rows"] == 128 and list(pr["macro_error"]) == list(rwm.MACRO_ENC) and -1 <= pr["reward_corr"] <= 1
     assert pr["actor"] and all(abs(sum(v for k, v in p.items() if k != "rows") - 1) < 1e-2
                                for p in pr["actor"].values())
     with pytest.raises(SystemExit):  # fewer rows than one probed sequence
-        rwm.main(["probe", run, "--rows", "10"])
+        rwm.main(["probe", run, "--rows", "10", "--part", "low"])
 
 
 def test_probe_bins_targets_by_bearing_and_refuses_a_scripted_run(tmp_path, capsys):
     enc = np.zeros((5, len(rwm.MACRO_ENC)))
     enc[:, 5:7] = [(3, 1), (-2, 0), (1, 4), (0, -2), (2, -2)]  # (forward, right)
     assert [rwm.DIRECTIONS[i] for i in rwm.direction_of(enc)] == ["ahead", "behind", "right", "left", "ahead"]
-    rwm.main(["--steps", "60", "--out", str(tmp_path), "--name", "s"] + TINY + ["--fig-every", "0"])
+    rwm.main(["--chooser", "uniform", "--steps", "60", "--out", str(tmp_path), "--name", "s"] + TINY
+             + ["--fig-every", "0"])
     with pytest.raises(SystemExit):
         rwm.main(["probe", os.path.join(str(tmp_path), "s")])
-    assert "probe needs --low-level learned" in capsys.readouterr().err
+    assert "probe needs --chooser learned or --low-level learned" in capsys.readouterr().err
+
+
+def test_probe_of_the_learned_high_level_counts_each_step_once_under_the_kind_of_macro_behind_it(tmp_path):
+    rwm.main(["--steps", "400", "--out", str(tmp_path), "--name", "h"] + TINY + ["--fig-every", "0"])
+    run = os.path.join(str(tmp_path), "h")
+    pr = rwm.main(["probe", run])
+    assert set(pr) == {"high_level"}
+    hl = pr["high_level"]
+    ck = torch.load(os.path.join(run, "checkpoint.pt"), weights_only=False)["replay"]
+    n = ck["size"] // 16 * 16
+    assert hl["steps"] == sum(k["steps"] for k in hl["kinds"].values()) > 0  # each step under one kind
+    assert hl["rewarded"] == sum(k["rewarded"] for k in hl["kinds"].values())
+    assert sum(k["p_pick"] for k in hl["kinds"].values()) == pytest.approx(1.0, abs=0.01)  # the kinds cover the slots
+    assert sum(k["share_of_candidates"] for k in hl["kinds"].values()) == pytest.approx(1.0, abs=0.01)
+    assert hl["steps"] <= n
 
 
 @pytest.mark.parametrize("bad", [["--chooser", "best"], ["--task", "wood"], ["--steps", "-1"],
