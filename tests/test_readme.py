@@ -164,3 +164,40 @@ def test_no_tracked_file_names_a_path_outside_the_repo(tmp_path):
     (tmp_path / "bad.md").write_text(f"see {OUTSIDE}/papers", encoding="utf-8")
     (tmp_path / "fig.png").write_bytes(OUTSIDE.encode())
     assert files_containing(OUTSIDE, sorted(tmp_path.iterdir())) == [tmp_path / "bad.md"]
+
+
+# -- RWM Table 1 as published: the table command's rows, pasted ------------------------------------------
+TABLE1_HEADER = "| agent | training steps | env steps trained | seeds | stone | iron | gold | diamond | SVR |"
+
+
+def published_table1(text):
+    """The data rows of the one RWM Table 1 in text (its header is TABLE1_HEADER), without the paper's
+    bracketed rows."""
+    lines = text.splitlines()
+    assert lines.count(TABLE1_HEADER) == 1, "one RWM Table 1 per file"
+    rows = []
+    for line in lines[lines.index(TABLE1_HEADER) + 2:]:
+        if not line.startswith("|"):
+            break
+        if not line.startswith("| ["):
+            rows.append(line)
+    return rows
+
+
+@pytest.mark.parametrize("doc", ["README.md", "docs/rwm.md"])
+def test_published_rwm_table1_is_the_table_command_over_results(doc):
+    """`python rwm.py table --runs results --episodes 200` prints every published row, in its order and labels."""
+    import envs
+    import rwm
+    evals, _ = rwm.load_evals(str(ROOT / "results"), envs.EVAL_WORLDS_START, 200)
+    expected = rwm.table_markdown(rwm.table_rows(evals)).splitlines()
+    assert expected[0] == TABLE1_HEADER
+    assert published_table1((ROOT / doc).read_text()) == expected[2:]
+
+
+def test_published_table1_reader_skips_the_paper_rows_and_stops_at_the_table_end():
+    text = "\n".join(["x", TABLE1_HEADER, "|---|", "| RWM a | 1 |", "| [paper: RWM] | [5M] |", "| RWM b | 2 |", "",
+                      "| RWM c | 3 |"])
+    assert published_table1(text) == ["| RWM a | 1 |", "| RWM b | 2 |"]
+    with pytest.raises(AssertionError):
+        published_table1(text + "\n" + TABLE1_HEADER)
