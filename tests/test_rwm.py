@@ -554,8 +554,10 @@ def test_hindsight_relabels_a_reached_cell_as_the_target_with_rewards_by_hand():
     assert not out["action"][0, 4].any() and out["reward"][0, 5] == 7.0  # row 5 keeps its own label
 
 
-def test_the_learned_low_levels_rows_carry_its_macro_and_nothing_of_the_executor():
-    cfg = rwm.Config(low_level="learned", ll_prefill=32)
+
+def first_learned_row(cfg):
+    """A LearnedLowLevel (cfg) on tuning world 900,000, sent to a frontier 2 cells along +x: its second row.
+    -> (env, obs, learner, macro, row)."""
     env = envs.VoxelMineEnv()
     obs, _ = env.reset(seed=900_000)
     learner = rwm.LowLevelLearner(env.observation_space, cfg, seed=0)
@@ -565,7 +567,11 @@ def test_the_learned_low_levels_rows_carry_its_macro_and_nothing_of_the_executor
     ll = rwm.LearnedLowLevel(con, learner)
     macro = rwm.Macro(rwm.FRONTIER, tuple(int(v) + d for v, d in zip(obs["position"], (2, 0, 0))), 1)
     ll.act(obs, macro)
-    row, _ = ll._row(obs, first=False)
+    return env, obs, learner, macro, ll._row(obs, first=False)[0]
+
+def test_the_learned_low_levels_rows_carry_its_macro_and_nothing_of_the_executor():
+    cfg = rwm.Config(low_level="learned", ll_prefill=32)
+    env, obs, learner, macro, row = first_learned_row(cfg)
     assert set(k[4:] for k in row if k.startswith("obs/")) == set(env.observation_space.spaces) | {"macro"}
     assert row["obs/macro"][0].tolist() == pytest.approx(rwm.macro_encoding(macro, obs["position"],
                                                                             int(obs["facing"]), 1 - 1 / 160).tolist())
@@ -594,16 +600,7 @@ def test_ego_view_puts_the_block_ahead_in_one_cell_and_marks_only_the_target(fac
 
 def test_ego_view_rows_and_their_table_label(tmp_path):
     cfg = rwm.Config(low_level="learned", ll_prefill=32, ll_view="ego")
-    env = envs.VoxelMineEnv()
-    obs, _ = env.reset(seed=900_000)
-    learner = rwm.LowLevelLearner(env.observation_space, cfg, seed=0)
-    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (envs.LAVA,))
-    con.reset()
-    con.update(obs["voxels"], obs["position"])
-    ll = rwm.LearnedLowLevel(con, learner)
-    macro = rwm.Macro(rwm.FRONTIER, tuple(int(v) + d for v, d in zip(obs["position"], (2, 0, 0))), 1)
-    ll.act(obs, macro)
-    row, _ = ll._row(obs, first=False)
+    env, obs, learner, macro, row = first_learned_row(cfg)
     assert (row["obs/voxels"][0] == rwm.ego_view(obs["voxels"], obs["position"], int(obs["facing"]),
                                                  macro.target)).all()
     assert learner.space["voxels"].high.max() == 2 * envs.NUM_BLOCK_IDS - 1
