@@ -99,6 +99,9 @@ class Config:
     ll_cost: float = _arg(0.01, "learned low level's macro reward: cost per step")
     ll_relabel: float = _arg(0.0, "learned low level: share of replayed sequences relabelled in hindsight, a cell "
                                   "reached later becoming a frontier macro's target (not in the paper; 0: off)")
+    ll_dig_work: bool = _arg(False, "learned low level's progress reward also pays for each consecutive dig "
+                             "action on a dig band's target block (its hardness counted as cells still to go; "
+                             "not in the paper)")
     ll_view: str = _arg("world", "learned low level's block cube: world (the env's, axes x, y, z) or ego (turned "
                         "into the agent's frame, the macro's target cell marked; ego_view, not in the paper)")
     ll_macro_scale: float = _arg(100.0, "learned low level: weight of the macro's reconstruction in its L_pred "
@@ -996,6 +999,14 @@ def macro_distance(macro, position):
     return int(max(min(np.abs(t - p).sum(), np.abs(t - p - (0, 1, 0)).sum()) - 1, 0))
 
 
+def dig_cell(action, position, facing):
+    """The cell (x, y, z) a dig action hits (VoxelMineEnv.step's rule: in front at feet or head level, under
+    the feet, above the head); None for any other action."""
+    (fx, fz), (x, y, z) = envs.FACING_DIRS[facing], (int(v) for v in position)
+    return {envs.A_DIG_F: (x + fx, y, z + fz), envs.A_DIG_FH: (x + fx, y + 1, z + fz),
+            envs.A_DIG_DOWN: (x, y - 1, z), envs.A_DIG_UP: (x, y + 2, z)}.get(action)
+
+
 def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, cost=0.01):
     """Reward of one low-level step (our design; the paper gives none): the env reward, plus
     `progress` per cell of distance gained (macro_distance; a difference of potentials, so walking
@@ -1104,26 +1115,39 @@ class LearnedLowLevel:
     nearer, which makes the target taboo as a blocked PathExecutor macro does). observe() takes the
     env's reward and the episode end (training loop only)."""
 
-    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None):
+    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None, dig_work=False):
         self.con, self.learner, self.learn, self.budget = constructor, learner, learn, budget
-        self.reward_kw = reward_kw or {}
+        self.reward_kw, self.dig_work = reward_kw or {}, dig_work
         self.reset()
 
     def reset(self):
         self.macro, self.outcome, self.env_reward = None, None, 0.0
 
+    def _target_block(self):
+        """The fused map's block id at the macro's target (UNKNOWN outside the ROI map)."""
+        t = np.asarray(self.macro.target) - self.con.roi.origin
+        if not ((t >= 0).all() and (t < self.con.cfg.S).all()):
+            return envs.UNKNOWN
+        return int(self.con.roi.grid[tuple(t)])
+
     def _arrived(self, obs):
         if self.macro.type == FRONTIER:
             return tuple(int(v) for v in obs["position"]) == self.macro.target
-        t = np.asarray(self.macro.target) - self.con.roi.origin
-        if not ((t >= 0).all() and (t < self.con.cfg.S).all()):
-            return False
-        b = int(self.con.roi.grid[tuple(t)])
+        b = self._target_block()
         return b != envs.UNKNOWN and not envs.IS_SOLID[b]
+
+    def _to_go(self, obs):
+        """What the progress reward pays for: macro_distance, plus (dig_work, a dig band) the consecutive dig
+        actions the target block still needs (envs.HARDNESS less the hits so far), so each hit on the block it
+        was sent to earns as a step toward it does, and hits elsewhere earn nothing (ours, --ll-dig-work)."""
+        d = macro_distance(self.macro, obs["position"])
+        if self.dig_work and self.macro.type == DIGBAND:
+            d += max(int(envs.HARDNESS[self._target_block()]) - self.hits, 0)
+        return d
 
     def _row(self, obs, first, terminal=False):
         """One dreamer_lite replay row for this step; its reward is macro_reward since the last row."""
-        d, arrived = macro_distance(self.macro, obs["position"]), (not first) and self._arrived(obs)
+        d, arrived = self._to_go(obs), (not first) and self._arrived(obs)
         r = 0.0 if first else macro_reward(self.env_reward, self.d, d, arrived, **self.reward_kw)
         env_reward, self.d, self.env_reward = self.env_reward, d, 0.0
         x = {k: np.asarray(v)[None] for k, v in obs.items()}
@@ -1139,7 +1163,7 @@ class LearnedLowLevel:
     def act(self, obs, macro):
         """(action, done) for this step of `macro` (the interface at the head of this part)."""
         if macro is not self.macro:  # a new macro: a new low-level episode
-            self.macro, self.steps, self.prev, self.outcome = macro, 0, 0, None
+            self.macro, self.steps, self.prev, self.outcome, self.hits = macro, 0, 0, None, 0
             self.state = self.learner.agent.wm.rssm.initial(1)
             if self._arrived(obs):
                 return self._end("arrived")
@@ -1154,7 +1178,8 @@ class LearnedLowLevel:
                     return self._end("arrived" if macro.type == FRONTIER else "dug")
                 return self._end("budget" if self.d < self.d0 else "blocked")  # no ground gained: blocked
         self.state, self.prev = self.learner.act(self.state, row, self.learn)
-        self.steps += 1
+        hit = dig_cell(self.prev, obs["position"], int(obs["facing"])) == tuple(macro.target)
+        self.steps, self.hits = self.steps + 1, self.hits + 1 if hit else 0  # the env's count resets likewise
         return self.prev, False
 
     def observe(self, obs, reward, terminated, truncated):
@@ -1646,7 +1671,7 @@ def low_level(cfg, learner=None, learn=False):
     if cfg.low_level == "learned":
         kw = {"progress": cfg.ll_progress, "bonus": cfg.ll_bonus, "cost": cfg.ll_cost}
         return functools.partial(LearnedLowLevel, learner=learner, learn=learn, budget=cfg.macro_budget,
-                                 reward_kw=kw)
+                                 reward_kw=kw, dig_work=cfg.ll_dig_work)
     return functools.partial(PathExecutor, ore_reflex=cfg.ore_reflex, lava_rule=cfg.lava_rule,
                              budget=cfg.macro_budget)
 

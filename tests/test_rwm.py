@@ -608,3 +608,26 @@ def test_ego_view_rows_and_their_table_label(tmp_path):
     assert rwm.ll_label(rwm.ll_settings(rwm.Config(low_level="learned"))) == ""
     with pytest.raises(ValueError, match="ll-view world"):
         rwm.validate(rwm.Config(low_level="learned", ll_view="ego", ll_relabel=0.5))
+
+
+def test_dig_work_pays_each_consecutive_hit_on_the_target_block_and_takes_it_back_when_the_count_resets():
+    torch.manual_seed(0)
+    env = flat_env(blocks=[(2, FLOOR + 1, 3, STONE)], agent=(2, 2), facing=0)  # stone ahead at feet level
+    con = rwm.EmbodiedGraphConstructor(rwm.GraphConfig(), envs.SEMANTIC, (LAVA,))
+    learner = rwm.LowLevelLearner(env.observation_space, rwm.Config(low_level="learned", ll_prefill=32), seed=0)
+    low = rwm.LearnedLowLevel(con, learner, learn=True, budget=50, dig_work=True)
+    script = iter([envs.A_DIG_F, envs.A_LEFT, envs.A_RIGHT, envs.A_DIG_F, envs.A_DIG_F])
+    learner.act = lambda state, row, learn: (learner.replay.add(row), (state, next(script)))[1]  # actions by hand
+    m = rwm.Macro(rwm.DIGBAND, (2, FLOOR + 1, 3), 1)
+    obs, done = env._obs(), False
+    while not done:
+        con.fuse(obs["voxels"], obs["position"])
+        a, done = low.act(obs, m)
+        if not done:
+            obs, r, term, trunc, _ = env.step(a)
+            low.observe(obs, r, term, trunc)
+    assert low.outcome == "dug"
+    rewards = learner.replay.data["reward"][:6, 0].tolist()
+    # first row; hit 1 of 2; the turn resets the count; turn back; hit 1; hit 2 breaks it (+1 stone, +1 arrival)
+    assert rewards == pytest.approx([0.0, 0.99, -1.01, -0.01, 0.99, 1.0 + 1.0 + 1.0 - 0.01])
+    assert rwm.dig_cell(envs.A_DIG_FH, (2, 5, 2), 1) == (1, 6, 2) and rwm.dig_cell(envs.A_FORWARD, (2, 5, 2), 1) is None
