@@ -2176,6 +2176,13 @@ def direction_of(macro_enc):
     return np.where(np.abs(fwd) >= np.abs(right), np.where(fwd > 0, 0, 1), side)
 
 
+def newest_sequences(replay, rows, T):
+    """(rows // T, T) indices of a dreamer_lite.Replay's newest rows // T * T steps, in the order they were
+    stored, cut into sequences of T."""
+    m = rows // T * T
+    return ((replay.ptr - m + np.arange(m)) % replay.capacity).reshape(-1, T)
+
+
 @torch.no_grad()
 def probe_low_level(learner, rows=16000, T=64):
     """On the last `rows` replay steps of a LowLevelLearner: how well the latent keeps the macro (mean
@@ -2183,10 +2190,9 @@ def probe_low_level(learner, rows=16000, T=64):
     reward head predicts the macro reward (correlation), and the actor's mean action probabilities by
     macro type and target bearing (DIRECTIONS). -> dict."""
     D, rep, agent = learner.replay.data, learner.replay, learner.agent
-    m = min(rows, rep.size) // T * T
-    if m == 0:
+    if min(rows, rep.size) < T:
         raise ValueError(f"the replay holds {rep.size} steps; probing needs rows >= T = {T} of them")
-    idx = ((rep.ptr - m + np.arange(m)) % rep.capacity).reshape(-1, T)  # (S, T) the newest steps, in order
+    idx = newest_sequences(rep, min(rows, rep.size), T)
     feat = []
     for chunk in np.array_split(idx, max(1, len(idx) // 16)):
         b = dreamer_lite.to_torch({k: v[chunk][:, :, 0] for k, v in D.items()}, learner.space, agent.device)
@@ -2219,10 +2225,9 @@ def probe_high_level(hl, replay, T=16):
     actor's probability of picking that kind at the step against the kind's share of the valid candidates.
     -> dict."""
     D = replay.data
-    m = replay.size // T * T
-    if m == 0:
+    if replay.size < T:
         raise ValueError(f"the high-level replay holds {replay.size} steps; probing needs T = {T}")
-    idx = ((replay.ptr - m + np.arange(m)) % replay.capacity).reshape(-1, T)  # (S, T) in order
+    idx = newest_sequences(replay, replay.size, T)
     r_hat, probs = [], []
     for chunk in np.array_split(idx, max(1, len(idx) // 16)):
         b = to_batch({k: v[chunk][:, :, 0] for k, v in D.items()})
