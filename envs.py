@@ -1020,6 +1020,20 @@ VOXELMINE_ACTIONS = ("noop", "forward", "turn_left", "turn_right", "dig_forward"
 FACING_DIRS = ((0, 1), (-1, 0), (0, -1), (1, 0))
 FACING_NAMES = ("+z", "-x", "-z", "+x")
 
+
+
+def dig_cell(action, feet, facing):
+    """The cell (x, y, z) a dig action hits for an agent with its feet at `feet` facing 0..3: in front at feet
+    or head level, under the feet, above the head; None for any other action."""
+    x, y, z = feet
+    if action == A_DIG_F or action == A_DIG_FH:
+        dx, dz = FACING_DIRS[facing]
+        return (x + dx, y + (action == A_DIG_FH), z + dz)
+    if action == A_DIG_DOWN:
+        return (x, y - 1, z)
+    return (x, y + 2, z) if action == A_DIG_UP else None
+
+
 MAX_HEALTH = 10
 MAX_BREATH = 15        # steps with the head under water before drowning starts (1 health/step)
 REGEN_EVERY = 50       # +1 health every this many steps (not while drowning)
@@ -1415,17 +1429,8 @@ class VoxelMineEnv(gym.Env):
             self.facing = (self.facing - 1) % 4
         elif a == A_RIGHT:
             self.facing = (self.facing + 1) % 4
-        elif a <= A_DIG_UP:
-            if a == A_DIG_F:
-                dx, dz = FACING_DIRS[self.facing]
-                cell = (x + dx, y, z + dz)
-            elif a == A_DIG_FH:
-                dx, dz = FACING_DIRS[self.facing]
-                cell = (x + dx, y + 1, z + dz)
-            elif a == A_DIG_DOWN:
-                cell = (x, y - 1, z)
-            else:
-                cell = (x, y + 2, z)
+        elif A_DIG_F <= a <= A_DIG_UP:  # (noop falls through: it changes nothing)
+            cell = dig_cell(a, (x, y, z), self.facing)
             b = int(g[cell])
             hard = HARDNESS[b]
             if hard:

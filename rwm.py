@@ -999,14 +999,6 @@ def macro_distance(macro, position):
     return int(max(min(np.abs(t - p).sum(), np.abs(t - p - (0, 1, 0)).sum()) - 1, 0))
 
 
-def dig_cell(action, position, facing):
-    """The cell (x, y, z) a dig action hits (VoxelMineEnv.step's rule: in front at feet or head level, under
-    the feet, above the head); None for any other action."""
-    (fx, fz), (x, y, z) = envs.FACING_DIRS[facing], (int(v) for v in position)
-    return {envs.A_DIG_F: (x + fx, y, z + fz), envs.A_DIG_FH: (x + fx, y + 1, z + fz),
-            envs.A_DIG_DOWN: (x, y - 1, z), envs.A_DIG_UP: (x, y + 2, z)}.get(action)
-
-
 def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, cost=0.01):
     """Reward of one low-level step (our design; the paper gives none): the env reward, plus
     `progress` per cell of distance gained (macro_distance; a difference of potentials, so walking
@@ -1178,7 +1170,7 @@ class LearnedLowLevel:
                     return self._end("arrived" if macro.type == FRONTIER else "dug")
                 return self._end("budget" if self.d < self.d0 else "blocked")  # no ground gained: blocked
         self.state, self.prev = self.learner.act(self.state, row, self.learn)
-        hit = dig_cell(self.prev, obs["position"], int(obs["facing"])) == tuple(macro.target)
+        hit = envs.dig_cell(self.prev, obs["position"], int(obs["facing"])) == tuple(macro.target)
         self.steps, self.hits = self.steps + 1, self.hits + 1 if hit else 0  # the env's count resets likewise
         return self.prev, False
 

@@ -630,5 +630,5 @@ def test_dig_work_pays_each_consecutive_hit_on_the_target_block_and_takes_it_bac
     rewards = learner.replay.data["reward"][:6, 0].tolist()
     # first row; hit 1 of 2; the turn resets the count; turn back; hit 1; hit 2 breaks it (+1 stone, +1 arrival)
     assert rewards == pytest.approx([0.0, 0.99, -1.01, -0.01, 0.99, 1.0 + 1.0 + 1.0 - 0.01])
-    assert rwm.dig_cell(envs.A_DIG_FH, (2, 5, 2), 1) == (1, 6, 2)  # facing -x, the head's level
-    assert rwm.dig_cell(envs.A_FORWARD, (2, 5, 2), 1) is None
+    assert envs.dig_cell(envs.A_DIG_FH, (2, 5, 2), 1) == (1, 6, 2)  # facing -x, the head's level
+    assert envs.dig_cell(envs.A_FORWARD, (2, 5, 2), 1) is None

@@ -211,6 +211,15 @@ def test_dig_needs_consecutive_actions():
     assert env.world[17, 10, 16] == AIR
 
 
+def test_noop_changes_nothing_even_under_a_block():
+    env = flat_env()
+    env.set_block(16, 12, 16, DIRT)  # just above the head: what dig_up would take
+    before = (env.world.copy(), env.agent_pos, env.facing, list(env.inventory))
+    act(env, "noop", 3)
+    assert (env.world == before[0]).all() and env.agent_pos == before[1] and env.facing == before[2]
+    assert list(env.inventory) == before[3]
+
+
 def test_dig_head_down_up():
     env = flat_env()
     env.set_block(17, 11, 16, DIRT)
