@@ -99,7 +99,7 @@ class Config:
     ll_cost: float = _arg(0.01, "learned low level's macro reward: cost per step")
     ll_relabel: float = _arg(0.0, "learned low level: share of replayed sequences relabelled in hindsight, a cell "
                                   "reached later becoming a frontier macro's target (not in the paper; 0: off)")
-    ll_dig_work: bool = _arg(False, "learned low level's progress reward also pays for each consecutive dig "
+    ll_dig_work: bool = _arg(True, "learned low level's progress reward also pays for each consecutive dig "
                              "action on a dig band's target block (its hardness counted as cells still to go; "
                              "not in the paper)")
     ll_view: str = _arg("world", "learned low level's block cube: world (the env's, axes x, y, z) or ego (turned "
@@ -1107,7 +1107,7 @@ class LearnedLowLevel:
     nearer, which makes the target taboo as a blocked PathExecutor macro does). observe() takes the
     env's reward and the episode end (training loop only)."""
 
-    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None, dig_work=False):
+    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None, dig_work=True):
         self.con, self.learner, self.learn, self.budget = constructor, learner, learn, budget
         self.reward_kw, self.dig_work = reward_kw or {}, dig_work
         self.reset()
@@ -1897,10 +1897,18 @@ def ll_settings(cfg):
     return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(Config) if f.name.startswith("ll_")}
 
 
+# A learned-low-level evaluation without an "ll" record ran before the ll_* settings were recorded (2026-12-23),
+# when the code had no dig work and the world-frame view: the settings it ran with, for its Table 1 label.
+LL_BEFORE_RECORDS = {"ll_dig_work": False, "ll_view": "world"}
+
+
 def ll_label(settings):
-    """' (--ll-view ego, ...)' for the ll_* settings that differ from Config's defaults ('' if none)."""
-    changed = [f"--{k.replace('_', '-')} {v}" for k, v in settings.items()
-               if v != Config.__dataclass_fields__[k].default]
+    """' (--ll-view ego, --no-ll-dig-work, ...)' for the ll_* settings that differ from Config's defaults
+    ('' if none)."""
+    def flag(k, v):
+        name = k.replace("_", "-")
+        return (f"--{name}" if v else f"--no-{name}") if isinstance(v, bool) else f"--{name} {v}"
+    changed = [flag(k, v) for k, v in settings.items() if v != Config.__dataclass_fields__[k].default]
     return f" ({', '.join(changed)})" if changed else ""
 
 
@@ -1959,7 +1967,7 @@ def table_rows(evals):
                 " (no " + " / no ".join(r for r, on in (("ore reflex", e["ore_reflex"]),
                                                         ("lava rule", e["lava_rule"])) if not on) + ")")
             width = e.get("world_width", 32)
-            label = (f"RWM {e['chooser']}{', learned low level' + ll_label(e.get('ll', {})) if learned_low else ''}"
+            label = (f"RWM {e['chooser']}{', learned low level' + ll_label(e.get('ll', LL_BEFORE_RECORDS)) if learned_low else ''}"
                      f"{'' if e['frontier'] == 'unknown' else ', Eq. 8 printed'}"
                      f"{'' if width == 32 else f', {width}-wide world'}{rules}")
             budget = e["steps"] if e["chooser"] == "learned" or learned_low else 0

@@ -367,11 +367,15 @@ def test_table_rows_mean_and_standard_error_over_seeds(tmp_path):
     greedy = by[("RWM greedy", 0)]
     assert greedy["diamond"]["SR_se"] == pytest.approx(math.sqrt(0.25 / 200))  # one run: binomial
     assert by[("RWM learned (no ore reflex)", 40000)]["n"] == 1
-    low = rwm.table_rows([fake_eval(s, 0.1 + s / 10, 0.5, chooser="uniform", low_level="learned", ore_reflex=False)
-                          for s in (0, 1)] + [fake_eval(0, 0.3, 0.7, steps=0, chooser="uniform")])
+    defaults = rwm.ll_settings(rwm.Config(low_level="learned"))
+    low = rwm.table_rows([fake_eval(s, 0.1 + s / 10, 0.5, chooser="uniform", low_level="learned", ore_reflex=False,
+                                    ll=defaults) for s in (0, 1)]
+                         + [fake_eval(0, 0.3, 0.7, steps=0, chooser="uniform"),
+                            fake_eval(0, 0.1, 0.5, chooser="uniform", low_level="learned")])  # no "ll": before
     by = {(r["label"], r["budget"]): r for r in low}  # a learned low level trains: its rows have a budget,
     assert by[("RWM uniform, learned low level", 40000)]["n"] == 2  # and the executor's rule switches
     assert by[("RWM uniform", 0)]["n"] == 1                          # do not apply to it
+    assert by[("RWM uniform, learned low level (--no-ll-dig-work)", 40000)]["n"] == 1  # ran before dig work
     run = tmp_path / "rwm" / "a"
     run.mkdir(parents=True)
     (run / "eval_s40000.json").write_text(json.dumps(fake_eval(0, 0.2, 0.6)))

@@ -606,6 +606,8 @@ def test_ego_view_rows_and_their_table_label(tmp_path):
     assert learner.space["voxels"].high.max() == 2 * envs.NUM_BLOCK_IDS - 1
     assert rwm.ll_label(rwm.ll_settings(cfg)) == " (--ll-prefill 32, --ll-view ego)"
     assert rwm.ll_label(rwm.ll_settings(rwm.Config(low_level="learned"))) == ""
+    off = rwm.ll_settings(rwm.Config(low_level="learned", ll_dig_work=False, ll_relabel=0.5))
+    assert rwm.ll_label(off) == " (--ll-relabel 0.5, --no-ll-dig-work)"  # a switch reads as its flag
     with pytest.raises(ValueError, match="ll-view world"):
         rwm.validate(rwm.Config(low_level="learned", ll_view="ego", ll_relabel=0.5))
 
