@@ -46,7 +46,8 @@ from tqdm import tqdm
 class Config:
     env: str = "CartPole-v1"  # gymnasium env id with Discrete actions (CartPole-v1, VoxelMine-v0, ...)
     task: str = "stone"  # VoxelMine task (stone, iron, gold, diamond; RWM Table 1); ignored by other envs
-    name: str = ""  # run name under runs/dreamer_lite/ (empty: <env>_s<seed>)
+    out: str = "runs/dreamer_lite"  # parent folder of the run folder
+    name: str = ""  # run folder name under --out (empty: <env>_s<seed>)
     seed: int = 0  # seeds numpy, torch and the envs
     device: str = "auto"  # auto | cpu | cuda
     threads: int = 0  # torch CPU threads for the forward passes (0: torch's default; backward uses one)
@@ -76,7 +77,7 @@ class Config:
     ladder_episodes: int = 0  # VoxelMine: after training, RWM Table 1 (SR / SL / SVR per task) over this many episodes
     ladder_seed: int = 1_000_000  # first world of the Table 1 episodes (>= 900,000, envs.py's seed discipline)
     ckpt_every: int = 10_000  # env steps between checkpoints for --resume (one is always written at the end)
-    resume: bool = False  # continue the run in runs/dreamer_lite/<name>/ from its checkpoint
+    resume: bool = False  # continue the run in <out>/<name>/ from its checkpoint
     quiet: bool = False  # no progress bar
     plots: bool = True  # write the return curve and the open-loop prediction plot at the end
     profile: int = 0  # time this many updates phase by phase at these settings, print the table and exit (no run)
@@ -909,7 +910,7 @@ def compile_problem() -> str:
 def train(cfg: Config) -> dict:
     """DreamerV3's loop: act in the envs with the actor, store every step in the replay and, once it is
     prefilled, do train_ratio / (B * T) updates per env step, each a world-model step (RWM Eq. 2-5) and
-    an actor-critic step in imagination. Writes runs/dreamer_lite/<name>/ (config.json, metrics.csv,
+    an actor-critic step in imagination. Writes <out>/<name>/ (config.json, metrics.csv,
     checkpoint.pt, plots) and returns a summary dict. rwm.py builds its own loop from the pieces above."""
     validate(cfg)
     run_dir, device = start_run(cfg)
@@ -974,7 +975,7 @@ class Progress:
 
 def start_run(cfg: Config) -> tuple:
     """The run folder, torch threads and device, and the seeds of numpy and torch. -> (run_dir, device)."""
-    run_dir = os.path.join("runs", "dreamer_lite", cfg.name or f"{cfg.env}_s{cfg.seed}")
+    run_dir = os.path.join(cfg.out, cfg.name or f"{cfg.env}_s{cfg.seed}")
     os.makedirs(run_dir, exist_ok=True)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)

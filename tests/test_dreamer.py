@@ -15,6 +15,7 @@ import pytest
 import torch
 
 import dreamer_lite as dl
+import rwm
 
 torch.set_num_threads(1)
 
@@ -666,8 +667,12 @@ def test_voxelmine_table1_from_the_policy_protocol(tmp_path, monkeypatch, eval_o
     """ladder_table drives the agent through envs.evaluate (reset/act on single observations) and
     writes RWM Table 1: per task SR, SL, SVR over the episodes, reproducibly."""
     monkeypatch.chdir(tmp_path)
-    cfg = tiny(env="VoxelMine-v0", task="diamond", steps=100, ladder_episodes=1, ladder_seed=1_000_005, name="vm", plots=False)
+    cfg = tiny(env="VoxelMine-v0", task="diamond", steps=100, ladder_episodes=1, ladder_seed=1_000_005, name="vm",
+               plots=False, out=os.path.join("results", "dreamer_lite"))
     out = dl.train(cfg)
+    assert out["run_dir"] == os.path.join("results", "dreamer_lite", "vm")
+    md = rwm.main(["table", "--runs", "results", "--eval-seed", "1000005", "--episodes", "1"])
+    assert "| dreamer_lite | 100 |" in md  # where rwm.py table looks for it
     table = out["table1"]
     assert set(table) == {"stone", "iron", "gold", "diamond"}
     assert all(t["episodes"] == 1 for t in table.values())
