@@ -2008,7 +2008,7 @@ def table_markdown(rows):
             sl = "–" if m["SL"] != m["SL"] else f"{m['SL']:.0f}"
             cells.append(f"{m['SR']:.2f}±{m['SR_se']:.2f} / {sl}")
         svr = r[envs.VOXELMINE_TASKS[-1]]
-        seeds = ",".join(map(str, r["seeds"])) if r["budget"] else "–"
+        seeds = ",".join(map(str, r["seeds"])) if r["budget"] or r["n"] > 1 else "–"  # untrained: uniform's seeds
         lo, hi = r["env_steps"][0], r["env_steps"][-1]
         trained = "–" if not hi else f"{lo}" if lo == hi else f"{lo}–{hi}"
         out.append(f"| {r['label']} | {r['budget'] or '–'} | {trained} | {seeds} | " + " | ".join(cells)

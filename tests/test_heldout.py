@@ -407,3 +407,5 @@ def test_two_seeds_of_an_untrained_chooser_are_two_evaluations(tmp_path):
     assert ev0["seeds"] == ev1["seeds"]  # the same worlds,
     assert ev0["macro_outcomes"] != ev1["macro_outcomes"]  # other choices among their candidates
     assert rwm.eval_key(ev0) != rwm.eval_key(ev1)
+    row, = rwm.table_rows([ev0, ev1])
+    assert row["n"] == 2 and "| RWM uniform | – | – | 0,1 |" in rwm.table_markdown([row])  # its seeds, shown
