@@ -96,7 +96,8 @@ class Config:
     ll_prefill: int = _arg(1000, "learned low level: env steps of uniform random actions before it trains")
     ll_progress: float = _arg(1.0, "learned low level's macro reward: per cell gained toward the macro's target")
     ll_bonus: float = _arg(1.0, "learned low level's macro reward: on arrival at the target")
-    ll_cost: float = _arg(0.01, "learned low level's macro reward: cost per step")
+    ll_cost: float = _arg(0.05, "learned low level's macro reward: cost per step (0.05: with dig work it then "
+                                "completes macros about as fast as twice the scripted executor, on a tuning pilot)")
     ll_relabel: float = _arg(0.0, "learned low level: share of replayed sequences relabelled in hindsight, a cell "
                                   "reached later becoming a frontier macro's target (not in the paper; 0: off)")
     ll_dig_work: bool = _arg(True, "learned low level's progress reward also pays for each consecutive dig "
@@ -999,14 +1000,14 @@ def macro_distance(macro, position):
     return int(max(min(np.abs(t - p).sum(), np.abs(t - p - (0, 1, 0)).sum()) - 1, 0))
 
 
-def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, cost=0.01):
+def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, cost=0.05):
     """Reward of one low-level step (our design; the paper gives none): the env reward, plus
     `progress` per cell of distance gained (macro_distance; a difference of potentials, so walking
     back and forth earns nothing), `bonus` on arrival, minus `cost` per step."""
     return float(env_reward + progress * (d_prev - d_now) + bonus * arrived - cost)
 
 
-def hindsight(batch, rng, frac, band_edges, progress=1.0, bonus=1.0, cost=0.01):
+def hindsight(batch, rng, frac, band_edges, progress=1.0, bonus=1.0, cost=0.05):
     """Hindsight relabelling of replayed low-level sequences (Andrychowicz et al. 2017; ours, --ll-relabel, not in
     the paper): every stored macro episode is also an example of reaching each cell it reached. For a `frac` of the
     sequences of `batch` (dreamer_lite replay rows {name: (B, T, ...)}), a row j is drawn, then a later row k of the

@@ -290,9 +290,9 @@ def test_macro_reward_rises_toward_the_target_with_a_bonus_on_arrival():
     d = [rwm.macro_distance(m, p) for p in walk]
     assert d == [4, 3, 2, 1, 0]
     r = [rwm.macro_reward(0.0, a, b, arrived=(b == 0)) for a, b in zip(d, d[1:])]
-    assert r[:3] == pytest.approx([0.99] * 3) and r[3] == pytest.approx(1.99)
+    assert r[:3] == pytest.approx([0.95] * 3) and r[3] == pytest.approx(1.95)
     away, back = rwm.macro_reward(0.0, 3, 4, False), rwm.macro_reward(0.0, 4, 3, False)
-    assert away < 0 and away + back == pytest.approx(-0.02)  # back and forth earns only the step costs
+    assert away < 0 and away + back == pytest.approx(-0.10)  # back and forth earns only the step costs
     dig = rwm.Macro(rwm.DIGBAND, (2, 4, 3), 0)  # the block under the cell in front: within reach at (2, 5, 3)
     assert rwm.macro_distance(dig, (2, 5, 3)) == 0 and rwm.macro_distance(dig, (2, 5, 1)) == 2
 
@@ -323,7 +323,7 @@ def test_learned_low_level_ends_a_frontier_macro_on_arrival_with_a_terminal_row(
     assert done and a is None and low.outcome == "arrived" and learner.replay.size == 2
     last = {k: v[1, 0] for k, v in learner.replay.data.items()}
     assert last["is_terminal"] == 1 and last["is_first"] == 0
-    assert last["reward"] == pytest.approx(1.0 * 2 + 1.0 - 0.01)  # 2 cells gained, arrival, one step
+    assert last["reward"] == pytest.approx(1.0 * 2 + 1.0 - 0.05)  # 2 cells gained, arrival, one step
     assert list(last["obs/macro"][5:8]) == [0, 0, 0]  # the target is where the agent stands
     first = {k: v[0, 0] for k, v in learner.replay.data.items()}
     assert first["is_first"] == 1 and list(first["obs/macro"][5:8]) == [2, 0, 0]
@@ -631,6 +631,6 @@ def test_dig_work_pays_each_consecutive_hit_on_the_target_block_and_takes_it_bac
     assert low.outcome == "dug"
     rewards = learner.replay.data["reward"][:6, 0].tolist()
     # first row; hit 1 of 2; the turn resets the count; turn back; hit 1; hit 2 breaks it (+1 stone, +1 arrival)
-    assert rewards == pytest.approx([0.0, 0.99, -1.01, -0.01, 0.99, 1.0 + 1.0 + 1.0 - 0.01])
+    assert rewards == pytest.approx([0.0, 0.95, -1.05, -0.05, 0.95, 1.0 + 1.0 + 1.0 - 0.05])
     assert envs.dig_cell(envs.A_DIG_FH, (2, 5, 2), 1) == (1, 6, 2)  # facing -x, the head's level
     assert envs.dig_cell(envs.A_FORWARD, (2, 5, 2), 1) is None
