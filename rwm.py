@@ -1899,8 +1899,9 @@ def ll_settings(cfg):
 
 
 # A learned-low-level evaluation without an "ll" record ran before the ll_* settings were recorded (2026-12-23),
-# when the code had no dig work and the world-frame view: the settings it ran with, for its Table 1 label.
-LL_BEFORE_RECORDS = {"ll_dig_work": False, "ll_view": "world"}
+# when the code had no dig work, the world-frame view and a step cost of 0.01: the settings it ran with, for
+# its Table 1 label.
+LL_BEFORE_RECORDS = {"ll_cost": 0.01, "ll_dig_work": False, "ll_view": "world"}
 
 
 def ll_label(settings):

@@ -375,7 +375,7 @@ def test_table_rows_mean_and_standard_error_over_seeds(tmp_path):
     by = {(r["label"], r["budget"]): r for r in low}  # a learned low level trains: its rows have a budget,
     assert by[("RWM uniform, learned low level", 40000)]["n"] == 2  # and the executor's rule switches
     assert by[("RWM uniform", 0)]["n"] == 1                          # do not apply to it
-    assert by[("RWM uniform, learned low level (--no-ll-dig-work)", 40000)]["n"] == 1  # ran before dig work
+    assert by[("RWM uniform, learned low level (--ll-cost 0.01, --no-ll-dig-work)", 40000)]["n"] == 1  # before
     run = tmp_path / "rwm" / "a"
     run.mkdir(parents=True)
     (run / "eval_s40000.json").write_text(json.dumps(fake_eval(0, 0.2, 0.6)))
