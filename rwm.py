@@ -96,8 +96,8 @@ class Config:
     ll_prefill: int = _arg(1000, "learned low level: env steps of uniform random actions before it trains")
     ll_progress: float = _arg(1.0, "learned low level's macro reward: per cell gained toward the macro's target")
     ll_bonus: float = _arg(1.0, "learned low level's macro reward: on arrival at the target")
-    ll_cost: float = _arg(0.05, "learned low level's macro reward: cost per step (0.05: with dig work it then "
-                                "completes macros about as fast as twice the scripted executor, on a tuning pilot)")
+    ll_cost: float = _arg(0.05, "learned low level's macro reward: cost per step (the only term that asks for "
+                                "speed; at 0.01 a tuning pilot took 2.4-3x the scripted executor's steps per macro)")
     ll_relabel: float = _arg(0.0, "learned low level: share of replayed sequences relabelled in hindsight, a cell "
                                   "reached later becoming a frontier macro's target (not in the paper; 0: off)")
     ll_dig_work: bool = _arg(True, "learned low level's progress reward also pays for each consecutive dig "
@@ -1969,7 +1969,8 @@ def table_rows(evals):
                 " (no " + " / no ".join(r for r, on in (("ore reflex", e["ore_reflex"]),
                                                         ("lava rule", e["lava_rule"])) if not on) + ")")
             width = e.get("world_width", 32)
-            label = (f"RWM {e['chooser']}{', learned low level' + ll_label(e.get('ll', LL_BEFORE_RECORDS)) if learned_low else ''}"
+            low = ", learned low level" + ll_label(e.get("ll", LL_BEFORE_RECORDS)) if learned_low else ""
+            label = (f"RWM {e['chooser']}{low}"
                      f"{'' if e['frontier'] == 'unknown' else ', Eq. 8 printed'}"
                      f"{'' if width == 32 else f', {width}-wide world'}{rules}")
             budget = e["steps"] if e["chooser"] == "learned" or learned_low else 0
