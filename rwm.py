@@ -1000,14 +1000,15 @@ def macro_distance(macro, position):
     return int(max(min(np.abs(t - p).sum(), np.abs(t - p - (0, 1, 0)).sum()) - 1, 0))
 
 
-def macro_reward(env_reward, d_prev, d_now, arrived, progress=1.0, bonus=1.0, cost=0.05):
+def macro_reward(env_reward, d_prev, d_now, arrived, progress=Config.ll_progress, bonus=Config.ll_bonus,
+                 cost=Config.ll_cost):
     """Reward of one low-level step (our design; the paper gives none): the env reward, plus
     `progress` per cell of distance gained (macro_distance; a difference of potentials, so walking
     back and forth earns nothing), `bonus` on arrival, minus `cost` per step."""
     return float(env_reward + progress * (d_prev - d_now) + bonus * arrived - cost)
 
 
-def hindsight(batch, rng, frac, band_edges, progress=1.0, bonus=1.0, cost=0.05):
+def hindsight(batch, rng, frac, band_edges, progress=Config.ll_progress, bonus=Config.ll_bonus, cost=Config.ll_cost):
     """Hindsight relabelling of replayed low-level sequences (Andrychowicz et al. 2017; ours, --ll-relabel, not in
     the paper): every stored macro episode is also an example of reaching each cell it reached. For a `frac` of the
     sequences of `batch` (dreamer_lite replay rows {name: (B, T, ...)}), a row j is drawn, then a later row k of the
@@ -1108,7 +1109,7 @@ class LearnedLowLevel:
     nearer, which makes the target taboo as a blocked PathExecutor macro does). observe() takes the
     env's reward and the episode end (training loop only)."""
 
-    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None, dig_work=True):
+    def __init__(self, constructor, learner, learn=True, budget=160, reward_kw=None, dig_work=Config.ll_dig_work):
         self.con, self.learner, self.learn, self.budget = constructor, learner, learn, budget
         self.reward_kw, self.dig_work = reward_kw or {}, dig_work
         self.reset()
