@@ -10,7 +10,7 @@ every window with its reward recomputed under the signal's current state, for ev
 (--q-reward; neither is in the paper, docs/awml.md shows why); --preset printed runs Algorithm 1 as printed
 (PRESETS lists what it changes).
 
-Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, ~90 s on a laptop)
+Run: python gamma_progress.py                       (mixture world, chasing, 20k steps, a few minutes on a CPU)
      python gamma_progress.py --animate reaching --seed 1 --gif
      python gamma_progress.py --preset printed         (Algorithm 1 as printed; --preset printed,paper at scale)
 """
