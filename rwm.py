@@ -2084,8 +2084,9 @@ def figure4_points(evals):
 def figure4_main(argv=None):
     p = argparse.ArgumentParser(prog="python rwm.py figure4",
                                 description="The paper's Figure 4: SVR (alive at the end of an evaluation episode) "
-                                            "against training env steps, per agent, mean ± s.e. over training "
-                                            "seeds, from the run folders' evaluations at each budget.")
+                                            "against training env steps, mean ± s.e. over training seeds, from the "
+                                            "run folders' evaluations at each budget: a curve per agent trained to "
+                                            "two or more budgets, scripted and random as reference lines.")
     p.add_argument("--runs", default="runs", help="folder holding rwm/, dreamer_lite/ and envs/voxelmine/")
     p.add_argument("--eval-seed", type=int, default=envs.EVAL_WORLDS_START, help="first evaluation world")
     p.add_argument("--out", default="figure4.png", help="the figure's path")
@@ -2096,19 +2097,21 @@ def figure4_main(argv=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for label, pts in curves.items():
-        b, svr, se, n, ep = map(np.array, zip(*pts))
-        ax.errorbar(b, svr, yerr=se, marker="o", capsize=3, label=label)
+    fig, ax = plt.subplots(figsize=(6.5, 4.8))
+    for label, pts in curves.items():  # every point is printed; rows trained to one budget only are not drawn
         print(label + ": " + ", ".join(f"{x:,} steps {y:.2f}±{e:.2f} ({k} runs, {m} worlds)"
                                        for x, y, e, k, m in pts))
-    for i, (label, svr) in enumerate(levels.items()):
-        ax.axhline(svr, ls="--", lw=0.8, color=f"C{len(curves) + i}", label=f"{label} (untrained)")
+        if len(pts) > 1:
+            b, svr, se, n, ep = map(np.array, zip(*pts))
+            ax.errorbar(b, svr, yerr=se, marker="o", capsize=3, label=label)
+    for label, svr in levels.items():  # of the untrained rows, the two reference agents are drawn
         print(f"{label} (untrained): {svr:.2f}")
+        if label in ("scripted", "random"):
+            ax.axhline(svr, ls="--", lw=0.8, color="k" if label == "scripted" else "grey", label=f"{label} (untrained)")
     ax.set(xscale="log", xlabel="training env steps", ylabel="SVR (alive at the end of the episode)", ylim=(0, 1.02),
            title="SVR over training, mean ± s.e. over training seeds")
-    ax.legend(fontsize=6, loc="lower left")
-    fig.tight_layout()
+    fig.legend(fontsize=7, loc="lower center", ncol=2)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     fig.savefig(args.out, dpi=110)
     plt.close(fig)
     print(f"wrote {args.out}")
