@@ -505,10 +505,31 @@ def mean_se_cells(runs, keys=("final_loss", "ratio", "share")):
     return cells
 
 
+HEADLINE_HEADER = ("| method | Table 1, Mixture | Table 1, Noise | Table 2, indifference | Table 2, noise fixation "
+                   "| animate |")
+
+
+def headline_markdown(results):
+    """Tables 1-2 and Figure 5a's animate share in one table, the one the README and the AWML guide publish:
+    Table 1 mean (s.e.) [paper], Table 2 failed/tested [paper], the Mixture world's animate share."""
+    t1, t2, shares = table1(results), table2(results), figure5a(results)
+    lines = [HEADLINE_HEADER, "|---|---|---|---|---|---|"]
+    for m in dict.fromkeys(r["method"] for r in results):
+        cells = [f"{t1[(w, m)][0]:.2f} ({t1[(w, m)][1]:.2f}) [{p}]" if (w, m) in t1 else "-"
+                 for w, p in zip(("mixture", "noise"), PAPER_TABLE1.get(m, ("?", "?")))]
+        cells += [f"{t2[m][k][0]}/{t2[m][k][1]} [{p}]" for k, p in zip(("indifference", "fixation"),
+                                                                       PAPER_TABLE2.get(m, ("?", "?")))]
+        cells.append(f"{shares[m]['animate'][0]:.2f}" if m in shares else "-")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def tables_markdown(results):
     t1, t2 = table1(results), table2(results)
     methods = list(dict.fromkeys(r["method"] for r in results))
-    lines = ["Table 1: end performance over Random (mean, s.e.); paper in brackets", "",
+    lines = ["Tables 1-2 and Figure 5a's animate share (the README's table); paper in brackets", "",
+             *headline_markdown(results).splitlines(), "",
+             "Table 1: end performance over Random (mean, s.e.); paper in brackets", "",
              "| method | Mixture | Noise |", "|---|---|---|"]
     for m in methods:
         cells = [f"{t1[(w, m)][0]:.2f} ({t1[(w, m)][1]:.2f}) [{p}]" if (w, m) in t1 else "-"
@@ -926,9 +947,8 @@ def sweep_spec(p, args):
     return spec
 
 
-def compare_main(argv):
-    p = compare_parser()
-    args = p.parse_args(argv)
+def compare_configs(p, args):
+    """A compare command line's sweep folder and run configs; parser errors on bad input or stale folders."""
     try:
         sets = parse_sets(args.set)
     except ValueError as e:
@@ -937,6 +957,13 @@ def compare_main(argv):
     out = args.out or sweep_out(args.preset or "quick")
     configs = sweep_configs(out, eval_every=min(args.eval_every, spec["steps"]), **spec, **sets)
     require_fresh(p, configs)
+    return out, configs
+
+
+def compare_main(argv):
+    p = compare_parser()
+    args = p.parse_args(argv)
+    out, configs = compare_configs(p, args)
     if not args.no_run:
         run_sweep(configs, args.workers, args.ray)
     results = load_results(configs)

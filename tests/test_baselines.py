@@ -262,7 +262,8 @@ def test_every_signal_replays_its_score_now_or_the_stored_reward(method, q_rewar
 
 def fake(method, world, behavior, seed, final_loss, ratio, inanimate_ratio=None):
     return dict(method=method, world=world, behavior=behavior, seed=seed, final_loss=final_loss, ratio=ratio,
-                share=ratio / 10, inanimate_ratio=ratio if inanimate_ratio is None else inanimate_ratio)
+                share=ratio / 10, inanimate_ratio=ratio if inanimate_ratio is None else inanimate_ratio,
+                seen=np.array([0, 1, 2, 3, 3, -1]))  # animate quadrant 3 in 2 of the 5 steps with a behaviour in view
 
 
 def test_tables_on_synthetic_results():
@@ -283,6 +284,9 @@ def test_tables_on_synthetic_results():
     md = bl.tables_markdown(res)
     assert "| gamma | 3.00 (1.00) [7.83] | 0.50 (0.00) [13.79] |" in md
     assert "| mixture | chasing | gamma | 0.750 ± 0.250 | 2.050 ± 0.950 | 0.205 ± 0.095 | 2.050 ± 0.950 |" in md
+    # the published table: both tables and Figure 5a's animate share in one row per method
+    assert "| gamma | 3.00 (1.00) [7.83] | 0.50 (0.00) [13.79] | 0/1 [0/8] | 1/1 [0/8] | 0.40 |" in md
+    assert bl.headline_markdown(res).splitlines()[0] == bl.HEADLINE_HEADER
 
 
 def test_animate_inanimate_ratio_divides_by_the_mean_inanimate_quadrant():

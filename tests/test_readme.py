@@ -201,3 +201,42 @@ def test_published_table1_reader_skips_the_paper_rows_and_stops_at_the_table_end
     assert published_table1(text) == ["| RWM a | 1 |", "| RWM b | 2 |"]
     with pytest.raises(AssertionError):
         published_table1(text + "\n" + TABLE1_HEADER)
+
+
+# -- (e) the published AWML table is the compare command named above it -----------------------------------
+
+
+def published_awml_table(text, header):
+    """The arguments of the compare command above the table (the last `python baselines.py compare ... --no-run`
+    line before it) and the table's lines, from its header to its last row."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line == header)
+    command = [c for c in command_snippets("\n".join(lines[:start]))
+               if c.strip().startswith("python baselines.py compare") and "--no-run" in c][-1]
+    end = start
+    while end < len(lines) and lines[end].startswith("|"):
+        end += 1
+    return command.split()[3:], lines[start:end]
+
+
+@pytest.mark.parametrize("doc", ["README.md", "docs/awml.md"])
+def test_published_awml_table_is_the_compare_command_over_results(doc):
+    """Tables 1-2 and the animate share, as published, are headline_markdown over the runs that the command
+    above the table aggregates, so no cell is typed by hand."""
+    import baselines
+    argv, published = published_awml_table((ROOT / doc).read_text(encoding="utf-8"), baselines.HEADLINE_HEADER)
+    parser = baselines.compare_parser()
+    with contextlib.chdir(ROOT):
+        _, configs = baselines.compare_configs(parser, parser.parse_args(argv))
+        results = baselines.load_results(configs)
+    assert len(results) == len(configs), "the command's sweep folder misses runs"
+    assert published == baselines.headline_markdown(results).splitlines()
+
+
+def test_published_awml_table_reader_finds_the_command_and_the_rows():
+    text = "\n".join(["```bash", "python baselines.py compare --quick --out x --no-run  # note", "```", "",
+                      "| method | T |", "|---|", "| gamma | 1 |", "", "| not | this |"])
+    assert published_awml_table(text, "| method | T |") == (["--quick", "--out", "x", "--no-run"],
+                                                             ["| method | T |", "|---|", "| gamma | 1 |"])
+    with pytest.raises(StopIteration):
+        published_awml_table(text, "| no | such header |")
