@@ -707,13 +707,17 @@ def indicator_data(results):
     ratio compares a run with what Random reaches on the same behaviour. att[:, k] = attention differential in the k-th evaluation interval (share
     of its steps with the animate quadrant in view minus the mean share of the three others, Figure 4's
     quantity); perf[:, k] = log of the Table 1 ratio at the k-th evaluation (Random's mean animate loss at that
-    step over the run's). -> dict(steps (E,), y (N,), att (N, E), perf (N, E), seeds (N,), methods (N,))."""
+    step over the run's). Only the seeds that every method ran are rows, so each held-out seed holds every
+    method; Random's further seeds (--random-seeds) enter its baseline only, as in Table 1.
+    -> dict(steps (E,), y (N,), att (N, E), perf (N, E), seeds (N,), methods (N,))."""
     steps = results[0]["curve"][0]
     runs = [r for r in results if r["curve"][0] == steps and len(r["seen"]) >= steps[-1]]
     random = {}
     for r in _group(runs, method="random"):
         random.setdefault((r["world"], r["behavior"]), []).append(r)
-    runs = [r for r in runs if (r["world"], r["behavior"]) in random]
+    seed_sets = [{r["seed"] for r in _group(runs, method=m)} for m in dict.fromkeys(r["method"] for r in runs)]
+    common = set.intersection(*seed_sets) if seed_sets else set()
+    runs = [r for r in runs if (r["world"], r["behavior"]) in random and r["seed"] in common]
     bounds = [0] + list(steps)
     y, att, perf = [], [], []
     for r in runs:

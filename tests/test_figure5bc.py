@@ -123,3 +123,17 @@ def test_compare_no_run_appends_figure5bc_to_tables_md_and_writes_its_png(tmp_pa
     bl.compare_main(write_fake_sweep(tmp_path / "one", seeds=1) + ["--no-run"])  # one seed: nothing to hold out
     assert "Figure 5b" not in (tmp_path / "one" / "tables.md").read_text()
     assert not (tmp_path / "one" / "figure5bc.png").exists()
+
+
+def test_randoms_extra_seeds_enter_its_baseline_but_not_the_seed_split():
+    """With Random at more seeds than the other methods (the full preset: 10 against 3), a held-out seed that
+    only Random ran would be a fold without the methods being compared: those runs are not rows, but their
+    final losses are in every run's baseline, as in Table 1."""
+    runs = hand_made_runs()
+    extra = [dict(r, seed=r["seed"] + 3, final_loss=r["final_loss"] * 2) for r in runs if r["method"] == "random"]
+    data = bl.indicator_data(runs + extra)
+    assert sorted(set(data["seeds"].tolist())) == [0, 1, 2] and len(data["y"]) == 120
+    first = runs[3]  # behaviour b0, gamma, seed 0
+    base = [r["final_loss"] for r in runs + extra if r["method"] == "random" and r["behavior"] == "b0"]
+    assert len(base) == 6 and data["y"][3] == pytest.approx(np.log(np.mean(base) / first["final_loss"]))
+    assert bl.figure5bc(runs + extra)["seeds"] == [0, 1, 2]
