@@ -541,8 +541,9 @@ def tables_markdown(results):
         (hi, ni), (hf, nf) = t2[m]["indifference"], t2[m]["fixation"]
         pi, pf = PAPER_TABLE2.get(m, ("?", "?"))
         lines.append(f"| {m} | {hi}/{ni} [{pi}] | {hf}/{nf} [{pf}] |")
-    n_seeds = len(dict.fromkeys(r["seed"] for r in results))
-    lines += ["", f"Per behaviour: mean ± s.e. over {n_seeds} seeds", ""] + behaviour_table(results)
+    seeds = {m: len({r["seed"] for r in _group(results, method=m)}) for m in methods}  # seeds per method
+    counts = ", ".join(f"{m} {n}" for m, n in seeds.items()) if len(set(seeds.values())) > 1 else str(seeds[methods[0]])
+    lines += ["", f"Per behaviour: mean ± s.e. over seeds ({counts})", ""] + behaviour_table(results)
     return "\n".join(lines) + "\n"
 
 

@@ -287,6 +287,9 @@ def test_tables_on_synthetic_results():
     # the published table: both tables and Figure 5a's animate share in one row per method
     assert "| gamma | 3.00 (1.00) [7.83] | 0.50 (0.00) [13.79] | 0/1 [0/8] | 1/1 [0/8] | 0.40 |" in md
     assert bl.headline_markdown(res).splitlines()[0] == bl.HEADLINE_HEADER
+    assert "Per behaviour: mean ± s.e. over seeds (2)" in md
+    more = res + [fake("random", "mixture", "chasing", 2, 2.0, 1.1)]  # Random at more seeds than gamma
+    assert "Per behaviour: mean ± s.e. over seeds (random 3, gamma 2)" in bl.tables_markdown(more)
 
 
 def test_animate_inanimate_ratio_divides_by_the_mean_inanimate_quadrant():
