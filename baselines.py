@@ -525,25 +525,14 @@ def headline_markdown(results):
 
 
 def tables_markdown(results):
-    t1, t2 = table1(results), table2(results)
+    """tables.md: the published table (headline_markdown) and the per-behaviour table."""
     methods = list(dict.fromkeys(r["method"] for r in results))
-    lines = ["Tables 1-2 and Figure 5a's animate share (the README's table); paper in brackets", "",
-             *headline_markdown(results).splitlines(), "",
-             "Table 1: end performance over Random (mean, s.e.); paper in brackets", "",
-             "| method | Mixture | Noise |", "|---|---|---|"]
-    for m in methods:
-        cells = [f"{t1[(w, m)][0]:.2f} ({t1[(w, m)][1]:.2f}) [{p}]" if (w, m) in t1 else "-"
-                 for w, p in zip(("mixture", "noise"), PAPER_TABLE1.get(m, ("?", "?")))]
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    lines += ["", "Table 2: failure modes, behaviours failed / tested; paper (of 8) in brackets", "",
-              "| method | indifference (Mixture) | white-noise fixation (Noise) |", "|---|---|---|"]
-    for m in methods:
-        (hi, ni), (hf, nf) = t2[m]["indifference"], t2[m]["fixation"]
-        pi, pf = PAPER_TABLE2.get(m, ("?", "?"))
-        lines.append(f"| {m} | {hi}/{ni} [{pi}] | {hf}/{nf} [{pf}] |")
     seeds = {m: len({r["seed"] for r in _group(results, method=m)}) for m in methods}  # seeds per method
     counts = ", ".join(f"{m} {n}" for m, n in seeds.items()) if len(set(seeds.values())) > 1 else str(seeds[methods[0]])
-    lines += ["", f"Per behaviour: mean ± s.e. over seeds ({counts})", ""] + behaviour_table(results)
+    lines = ["Tables 1-2 and Figure 5a's animate share (the README's table): Table 1, end performance over Random, "
+             "mean (s.e.); Table 2, behaviours failed / tested; paper in brackets", "",
+             *headline_markdown(results).splitlines(),
+             "", f"Per behaviour: mean ± s.e. over seeds ({counts})", ""] + behaviour_table(results)
     return "\n".join(lines) + "\n"
 
 
