@@ -219,18 +219,27 @@ def published_awml_table(text, header):
     return command.split()[3:], lines[start:end]
 
 
+@functools.cache
+def compare_headline(argv):
+    """headline_markdown's lines over the runs of a compare command line (a tuple of its arguments), and
+    whether every run it names has finished; loaded once for both documents."""
+    import baselines
+    parser = baselines.compare_parser()
+    with contextlib.chdir(ROOT):
+        _, configs = baselines.compare_configs(parser, parser.parse_args(list(argv)))
+        results = baselines.load_results(configs)
+    return baselines.headline_markdown(results).splitlines(), len(results) == len(configs)
+
+
 @pytest.mark.parametrize("doc", ["README.md", "docs/awml.md"])
 def test_published_awml_table_is_the_compare_command_over_results(doc):
     """Tables 1-2 and the animate share, as published, are headline_markdown over the runs that the command
     above the table aggregates, so no cell is typed by hand."""
     import baselines
     argv, published = published_awml_table((ROOT / doc).read_text(encoding="utf-8"), baselines.HEADLINE_HEADER)
-    parser = baselines.compare_parser()
-    with contextlib.chdir(ROOT):
-        _, configs = baselines.compare_configs(parser, parser.parse_args(argv))
-        results = baselines.load_results(configs)
-    assert len(results) == len(configs), "the command's sweep folder misses runs"
-    assert published == baselines.headline_markdown(results).splitlines()
+    table, complete = compare_headline(tuple(argv))
+    assert complete, "the command's sweep folder misses runs"
+    assert published == table
 
 
 def test_published_awml_table_reader_finds_the_command_and_the_rows():
