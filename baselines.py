@@ -776,8 +776,8 @@ def figure5bc_markdown(bc):
         lines.append(f"| {T} | {am:.3f} ± {ase:.3f} | {pm:.3f} ± {pse:.3f} | {att_r2:.3f} | {perf_r2:.3f} |")
         lead += [T] if am > pm else []
     lines += ["", f"ATT_T has the higher ρ at {len(lead)} of {len(bc['b'])} T: {lead}", "",
-              "Figure 5c: factor analysis, in-sample R² over all runs (attention: the run's mean attention "
-              "differential; signal: the method, one-hot)", "", "| fit | R² |", "|---|---|"]
+              f"Figure 5c: factor analysis, in-sample R² over the same {bc['n']} runs (attention: the run's mean "
+              "attention differential; signal: the method, one-hot)", "", "| fit | R² |", "|---|---|"]
     lines += [f"| {name} | {v:.3f} |" for name, v in bc["c"].items()]
     return "\n".join(lines) + "\n"
 
