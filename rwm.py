@@ -2285,6 +2285,7 @@ def probe_main(argv):
         p.error(f"{args.run_dir} ran the {cfg.chooser} chooser and the {cfg.low_level} low level; probe needs "
                 f"--chooser learned or --low-level learned")
     ck, out = torch.load(os.path.join(args.run_dir, "checkpoint.pt"), weights_only=False), {}
+    torch.manual_seed(cfg.seed)  # the posterior latents are sampled: a probe repeats exactly
     try:
         if cfg.chooser == "learned" and args.part != "low":
             hl, hls = HighLevel(cfg, 2 * GraphConfig.H_b * GraphConfig.K), HighLevelSteps(REPLAY_SIZE, None)

@@ -442,6 +442,7 @@ def test_probe_of_the_learned_high_level_counts_each_step_once_under_the_kind_of
     assert sum(k["p_pick"] for k in hl["kinds"].values()) == pytest.approx(1.0, abs=0.01)  # the kinds cover the slots
     assert sum(k["share_of_candidates"] for k in hl["kinds"].values()) == pytest.approx(1.0, abs=0.01)
     assert hl["steps"] <= n
+    assert rwm.main(["probe", run]) == pr  # the sampled latents are seeded: a probe repeats exactly
 
 
 @pytest.mark.parametrize("bad", [["--chooser", "best"], ["--task", "wood"], ["--steps", "-1"],
