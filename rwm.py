@@ -2173,14 +2173,16 @@ def stitch_gif(run_dir, fps=2):
 
 
 # -- probes (ours, not in the paper): what the learned levels learned (python rwm.py probe RUN_DIR) -----
-DIRECTIONS = ("ahead", "behind", "right", "left")
+DIRECTIONS = ("ahead", "behind", "right", "left", "vertical")
 
 
 def direction_of(macro_enc):
-    """(N, 9) MACRO_ENC rows -> (N,) index into DIRECTIONS of the target's bearing in the agent's frame."""
+    """(N, 9) MACRO_ENC rows -> (N,) index into DIRECTIONS of the target's bearing in the agent's frame;
+    "vertical": straight above or below (forward = right = 0), where turning leaves the encoding unchanged."""
     fwd, right = macro_enc[:, MACRO_ENC.index("forward")], macro_enc[:, MACRO_ENC.index("right")]
     side = np.where(right > 0, 2, 3)
-    return np.where(np.abs(fwd) >= np.abs(right), np.where(fwd > 0, 0, 1), side)
+    flat = np.where(np.abs(fwd) >= np.abs(right), np.where(fwd > 0, 0, 1), side)
+    return np.where((fwd == 0) & (right == 0), 4, flat)
 
 
 def newest_sequences(replay, rows, T):

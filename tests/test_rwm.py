@@ -419,9 +419,11 @@ def test_cli_with_the_learned_low_level_writes_outputs_and_resumes_exactly(tmp_p
 
 
 def test_probe_bins_targets_by_bearing_and_refuses_a_scripted_run(tmp_path, capsys):
-    enc = np.zeros((5, len(rwm.MACRO_ENC)))
-    enc[:, 5:7] = [(3, 1), (-2, 0), (1, 4), (0, -2), (2, -2)]  # (forward, right)
-    assert [rwm.DIRECTIONS[i] for i in rwm.direction_of(enc)] == ["ahead", "behind", "right", "left", "ahead"]
+    enc = np.zeros((6, len(rwm.MACRO_ENC)))
+    enc[:, 5:7] = [(3, 1), (-2, 0), (1, 4), (0, -2), (2, -2), (0, 0)]  # (forward, right)
+    enc[5, 7] = -3  # straight below
+    assert [rwm.DIRECTIONS[i] for i in rwm.direction_of(enc)] == ["ahead", "behind", "right", "left", "ahead",
+                                                                  "vertical"]
     rwm.main(["--chooser", "uniform", "--steps", "60", "--out", str(tmp_path), "--name", "s"] + TINY
              + ["--fig-every", "0"])
     with pytest.raises(SystemExit):
